@@ -160,3 +160,59 @@ def test_synthetic_evaluation_scores_the_skirting_line():
     assert by["sparse"]["line_median_px"] < by["identity"]["line_median_px"]
     assert by["sparse"]["removed_iou"] > by["identity"]["removed_iou"]
     assert "| sparse | 1 (0) |" in synthetic_markdown(rows)
+
+
+def _fake_run(pair, method, errors, moved, origin=None, edge=None):
+    from woolview.eval.markers_error import MarkerErrors
+
+    n = len(errors)
+    xy = np.column_stack([np.arange(n, dtype=float) * 10 + 5, np.full(n, 20.0)])
+    me = MarkerErrors(before_xy=xy, after_xy=xy, predicted=xy, error=np.asarray(errors, float),
+                      displacement=np.where(moved, 40.0, 2.0), removed_truth=np.zeros(0, bool),
+                      removed_predicted=np.zeros(0, bool))
+    from woolview.eval.runner import PairRun
+
+    return PairRun(pair, method, True, 1.0, n_matches=None if origin is None else len(origin),
+                   n_edge_matches=None if edge is None else int(np.sum(edge)), markers=me,
+                   matches_before_xy=None if origin is None else xy[: len(origin)],
+                   matches_after_xy=None if origin is None else xy[: len(origin)] + 1,
+                   matches_origin=None if origin is None else np.asarray(origin),
+                   matches_near_edge=None if edge is None else np.asarray(edge, bool))
+
+
+def test_per_fleece_table_and_origin_counts():
+    from woolview.eval.runner import Evaluation, origin_counts, per_fleece_markdown
+
+    runs = [
+        _fake_run("fleece00/00", "sparse", [1, 30, 50], [False, True, True]),
+        _fake_run("fleece00/01", "sparse", [2, 10], [False, True]),
+        _fake_run("fleece01/00", "sparse", [4, 4], [False, False],
+                  origin=["sparse", "dense", "dense"], edge=[False, True, False]),
+    ]
+    ev = Evaluation(["sparse"], runs, {}, {})
+    md = per_fleece_markdown(ev)
+    rows = [ln for ln in md.splitlines() if ln.startswith("| fleece0")]
+    assert len(rows) == 2
+    f0 = [c.strip() for c in rows[0].split("|")[1:-1]]
+    # fleece00 pools its two pairs: moved errors 30, 50, 10
+    assert f0[:4] == ["fleece00", "sparse", "2", "3"] and f0[4] == "30.0" and f0[5] == "30.0"
+    f1 = [c.strip() for c in rows[1].split("|")[1:-1]]
+    assert f1[3] == "0" and f1[8] == "3" and f1[9] == "1"
+    assert origin_counts(runs[2]) == {"sparse": (1, 0), "dense": (2, 1)}
+    assert origin_counts(runs[0]) == {}
+
+
+def test_added_matches_figure(tmp_path):
+    from woolview.eval.plots import added_matches_figure
+
+    run = _fake_run("fleece01/00", "dense", [4, 4, 4], [False] * 3,
+                    origin=["sparse", "dense", "dense"], edge=[False, True, False])
+    img = np.full((60, 120, 3), 128, np.uint8)
+    mask = np.zeros((60, 120), bool)
+    mask[5:55, 5:115] = True
+    p = added_matches_figure(img, img, run, tmp_path / "f.png", after_mask=mask)
+    from woolview.io import load_image
+
+    assert load_image(p).shape[2] == 3
+    with pytest.raises(ValueError, match="no correspondences"):
+        added_matches_figure(img, img, _fake_run("a/00", "rigid", [1], [False]), tmp_path / "g.png")

@@ -9,7 +9,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..core.atomic import atomic_write_bytes
-from .runner import Evaluation
+from .runner import EDGE_PX, Evaluation, PairRun, origin_counts
 
 NOISE_FLOOR_PX = 5.0
 """Median marker error explained by the markers themselves: pinning and unpinning them
@@ -130,3 +130,54 @@ def correspondence_bars(counts: dict[str, list[float]], path: str | Path, *,
     ax.set_title(title)
     ax.grid(axis="y", alpha=0.3)
     return _save(fig, path)
+
+
+ORIGIN_COLOURS = {"sparse": "#33dd33", "dense": "#2f7bff", "physics": "#ff9f1a", "manual": "#ff3df5"}
+"""Per origin: the thesis's green for the chapter-3 matches and blue for the added ones."""
+
+
+def added_matches_figure(
+    before_image: np.ndarray,
+    after_image: np.ndarray,
+    run: PairRun,
+    path: str | Path,
+    *,
+    after_mask: np.ndarray | None = None,
+    edge_px: float = EDGE_PX,
+) -> Path:
+    """Correspondences of one run by origin, on both photos (thesis fig. 4.10).
+
+    Sparse matches green, added (dense) matches blue; the legend gives each
+    origin's count and how many of them lie within ``edge_px`` of the after-fleece
+    edge, whose band is outlined on the after photo when ``after_mask`` is given.
+    """
+    if run.matches_before_xy is None or run.matches_origin is None:
+        raise ValueError(f"{run.pair} {run.method}: the run kept no correspondences")
+    counts = origin_counts(run)
+    h, w = before_image.shape[:2]
+    fig = Figure(figsize=(9.0, 2 * 9.0 * h / w + 0.9), layout="constrained")
+    axes = [fig.add_subplot(2, 1, i + 1) for i in range(2)]
+    for ax, img, xy, label in ((axes[0], before_image, run.matches_before_xy, "before"),
+                               (axes[1], after_image, run.matches_after_xy, "after")):
+        ax.imshow(img, interpolation="bilinear")
+        for origin in ORIGIN_COLOURS:
+            sel = run.matches_origin == origin
+            if sel.any():
+                n, n_edge = counts[origin]
+                ax.scatter(xy[sel, 0], xy[sel, 1], s=1.5, c=ORIGIN_COLOURS[origin],
+                           linewidths=0, label=f"{origin}: {n} ({n_edge} near the edge)")
+        ax.set_title(f"{label} photo", fontsize=9)
+        ax.set_axis_off()
+    if after_mask is not None:
+        import cv2
+
+        inner = cv2.distanceTransform(np.pad(after_mask, 1).astype(np.uint8), cv2.DIST_L2, 5)
+        band = inner[1:-1, 1:-1] > edge_px
+        axes[1].contour(after_mask.astype(float), levels=[0.5], colors="white", linewidths=0.6)
+        axes[1].contour(band.astype(float), levels=[0.5], colors="white", linewidths=0.6,
+                        linestyles="--")
+    axes[0].legend(loc="lower right", fontsize=7, markerscale=6, framealpha=0.8)
+    fig.suptitle(f"{run.pair} {run.method}: correspondences by origin "
+                 f"(near the edge: within {edge_px:.0f} px of the after-fleece border, dashed)",
+                 fontsize=9)
+    return _save(fig, path, dpi=110)

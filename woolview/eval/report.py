@@ -11,8 +11,16 @@ from ..core.progress import CancelArg
 from ..io.dataset import DatasetPair
 from ..io.images import load_image
 from .ablations import ablation_methods
-from .plots import correspondence_bars, marker_error_overlay, violin_plot
-from .runner import Evaluation, ProgressFn, evaluate, results_csv, summary_markdown
+from ..segment import segment_fleece
+from .plots import added_matches_figure, correspondence_bars, marker_error_overlay, violin_plot
+from .runner import (
+    Evaluation,
+    ProgressFn,
+    evaluate,
+    per_fleece_markdown,
+    results_csv,
+    summary_markdown,
+)
 
 OVERLAY_METHODS_MAX = 4
 
@@ -24,6 +32,8 @@ def write_evaluation(evaluation: Evaluation, out: str | Path, *, title: str,
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "results.csv", results_csv(evaluation))
     md = summary_markdown(evaluation, title)
+    if len({r.pair for r in evaluation.runs}) > 1:
+        md += "\n" + per_fleece_markdown(evaluation)
     atomic_write_text(out / "summary.md", f"# {title}\n\n" + md.split("\n", 2)[2])
     violin_plot(evaluation, out / "violin_moved.png", moved_only=True)
     violin_plot(evaluation, out / "violin_all.png", moved_only=False)
@@ -35,9 +45,28 @@ def write_evaluation(evaluation: Evaluation, out: str | Path, *, title: str,
                 continue
             marker_error_overlay(load_image(dp.after), evaluation, name, methods,
                                  out / "overlays" / f"{name.replace('/', '_')}.png")
+        _added_matches_figures(evaluation, out / "correspondences")
     pooled = {m: evaluation.pooled(m) for m in evaluation.methods}
     atomic_write_json(out / "pooled.json", pooled)
     return {"summary": md, "pooled": pooled}
+
+
+def _added_matches_figures(evaluation: Evaluation, folder: Path) -> list[Path]:
+    """Fig. 4.10 for every run whose matches are not all sparse (one file per pair and method)."""
+    written = []
+    for name, dp in evaluation.pairs.items():
+        runs = [r for r in evaluation.runs if r.pair == name and r.ok
+                and r.matches_origin is not None and (r.matches_origin != "sparse").any()]
+        if not runs or dp.before is None or dp.after is None:
+            continue
+        before, after = load_image(dp.before), load_image(dp.after)
+        after_mask = segment_fleece(after)
+        folder.mkdir(parents=True, exist_ok=True)
+        for r in runs:
+            safe = f"{name}_{r.method}".replace("/", "_").replace(":", "_").replace("=", "-")
+            written.append(added_matches_figure(before, after, r, folder / f"{safe}.png",
+                                                after_mask=after_mask))
+    return written
 
 
 def detector_table(evaluation: Evaluation, labels: dict[str, str]) -> str:

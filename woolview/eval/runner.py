@@ -33,6 +33,8 @@ class PairRun:
     markers: MarkerErrors | None = None
     matches_after_xy: np.ndarray | None = None
     matches_before_xy: np.ndarray | None = None
+    matches_origin: np.ndarray | None = None
+    matches_near_edge: np.ndarray | None = None
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -68,18 +70,25 @@ EDGE_PX = 50.0
 """A match is "near the edge" when its after point is this close to the after-fleece border."""
 
 
+def near_edge(after_xy: np.ndarray, after_mask: np.ndarray, within: float = EDGE_PX) -> np.ndarray:
+    """Whether each after point lies on the after fleece within ``within`` px of its edge."""
+    import cv2
+
+    dist = cv2.distanceTransform(np.pad(after_mask, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
+    xy = np.round(np.asarray(after_xy, np.float64)).astype(int).reshape(-1, 2)
+    h, w = after_mask.shape
+    ok = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
+    out = np.zeros(len(xy), bool)
+    d = dist[xy[ok, 1], xy[ok, 0]]
+    out[ok] = (d > 0) & (d <= within)
+    return out
+
+
 def edge_match_count(matches, after_mask: np.ndarray, within: float = EDGE_PX) -> int | None:
     """How many matches have their after point within ``within`` px of the after-fleece edge."""
     if matches is None:
         return None
-    import cv2
-
-    dist = cv2.distanceTransform(np.pad(after_mask, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
-    xy = np.round(matches.after_xy).astype(int)
-    h, w = after_mask.shape
-    ok = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
-    d = dist[xy[ok, 1], xy[ok, 0]]
-    return int(((d > 0) & (d <= within)).sum())
+    return int(near_edge(matches.after_xy, after_mask, within).sum())
 
 
 def load_ground_truth(dp: DatasetPair):
@@ -146,14 +155,18 @@ def evaluate(
             else:
                 if on_output is not None:
                     on_output(dp, out)
+                mt = out.matches
+                edge = None if mt is None else near_edge(mt.after_xy, out.after_mask)
                 runs.append(PairRun(
                     dp.name, m, True, out.seconds,
-                    n_matches=len(out.matches) if out.matches is not None else None,
+                    n_matches=len(mt) if mt is not None else None,
                     n_putative=out.putative,
-                    n_edge_matches=edge_match_count(out.matches, out.after_mask),
+                    n_edge_matches=None if edge is None else int(edge.sum()),
                     markers=marker_errors(out.map_x, out.map_y, out.removed, gt),
-                    matches_before_xy=None if out.matches is None else out.matches.before_xy,
-                    matches_after_xy=None if out.matches is None else out.matches.after_xy,
+                    matches_before_xy=None if mt is None else mt.before_xy,
+                    matches_after_xy=None if mt is None else mt.after_xy,
+                    matches_origin=None if mt is None else mt.origin,
+                    matches_near_edge=edge,
                     timings=out.timings,
                 ))
             done += 1
@@ -228,6 +241,52 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
         "matches: those within 50 px of the after-fleece edge.",
     ]
     return "\n".join(lines) + "\n"
+
+
+def fleece_of(pair: str) -> str:
+    """``"fleece03/01"`` -> ``"fleece03"``."""
+    return pair.split("/", 1)[0]
+
+
+def per_fleece_markdown(evaluation: Evaluation) -> str:
+    """Moved-marker error and edge matches per fleece and method (pairs of a fleece pooled)."""
+    fleeces = sorted({fleece_of(r.pair) for r in evaluation.runs})
+    lines = [
+        "## Per fleece",
+        "",
+        "| fleece | method | pairs | moved | moved median px | moved mean px | moved p90 px "
+        "| all median px | matches | edge matches |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for f in fleeces:
+        for m in evaluation.methods:
+            ok = [r for r in evaluation.by_method(m)
+                  if fleece_of(r.pair) == f and r.ok and r.markers is not None]
+            if not ok:
+                lines.append(f"| {f} | {m} | 0 | - | - | - | - | - | - | - |")
+                continue
+            s = summarise([r.markers for r in ok])
+            n_m = [r.n_matches for r in ok if r.n_matches is not None]
+            n_e = [r.n_edge_matches for r in ok if r.n_edge_matches is not None]
+            lines.append(
+                f"| {f} | {m} | {len(ok)} | {s['moved_n']} | {s['moved_median_px']:.1f} | "
+                f"{s['moved_mean_px']:.1f} | {s['moved_p90_px']:.1f} | {s['median_px']:.1f} | "
+                f"{_num(float(np.median(n_m)) if n_m else np.nan)} | "
+                f"{_num(float(np.median(n_e)) if n_e else np.nan)} |"
+            )
+    lines += ["", "Matches and edge matches: median over the fleece's pairs."]
+    return "\n".join(lines) + "\n"
+
+
+def origin_counts(run: PairRun) -> dict[str, tuple[int, int]]:
+    """``{origin: (matches, of them near the after-fleece edge)}`` of one run."""
+    if run.matches_origin is None:
+        return {}
+    edge = (run.matches_near_edge if run.matches_near_edge is not None
+            else np.zeros(len(run.matches_origin), bool))
+    return {str(o): (int((run.matches_origin == o).sum()),
+                     int(((run.matches_origin == o) & edge).sum()))
+            for o in dict.fromkeys(run.matches_origin.tolist())}
 
 
 def _pct(v: float) -> str:
