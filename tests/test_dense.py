@@ -37,7 +37,8 @@ from woolview.dense.model import FORMAT
 from woolview.eval.metrics import sample_map
 
 # half-resolution synthetic pairs (1232 x 514): lengths are half the rig defaults
-HALF_RES = dict(grid_step=6, cover_radius=8.0, bin_size=4, search_radius=16, search_step=2)
+HALF_RES = dict(grid_step=6, cover_radius=8.0, bin_size=4, search_radius=16, search_step=2,
+                seed_spacing=10.0, seed_radius=80, seed_step=4, seed_bin_size=6)
 
 
 def _rot(theta: float) -> np.ndarray:
@@ -268,8 +269,10 @@ def test_densify_adds_accurate_matches_outside_coverage(dense_run):
     b = np.rint(m.before_xy).astype(int)
     assert not covered[b[:, 1], b[:, 0]].any()
     assert r.before_mask[b[:, 1], b[:, 0]].all()
-    # probabilities pass the threshold; progress reported for the stage
-    assert np.all(m.score >= cfg.threshold)
+    # probabilities pass the threshold (seeds: theirs); progress reported for the stage
+    assert np.all(m.score >= min(cfg.threshold, cfg.seed_threshold))
+    assert len(res.seeds) == cfg.seed_rounds or res.seeds[-1]["seeds"] == 0
+    assert res.summary()["seeds"] == sum(s["seeds"] for s in res.seeds)
     assert calls[0] == ("dense", 0.0) and calls[-1] == ("dense", 1.0)
     # the re-fitted deformation follows the added matches
     fit = np.linalg.norm(res.deformation.transform(m.before_xy) - m.after_xy, axis=1)
@@ -316,3 +319,48 @@ def test_config_rejects_unknown_fields_and_wrong_k(tmp_path):
         densify(sp.image_pair(), sp.before_mask, sp.after_mask,
                 Matches(np.zeros((10, 2)), np.zeros((10, 2))), None,
                 DenseConfig(model_path=path))
+
+
+# --------------------------------------------------------------------------- seeds
+
+
+def test_spread_out_keeps_one_point_per_cell():
+    from woolview.dense.seeds import spread_out
+
+    a = np.stack(np.meshgrid(np.arange(0, 50, 10), np.arange(0, 50, 10)), -1).reshape(-1, 2)
+    sub = spread_out(a, 20)
+    assert len(sub) == 9 and len(np.unique(np.floor(a[sub] / 20), axis=0)) == 9
+    assert len(spread_out(np.zeros((0, 2)), 5)) == 0
+
+
+def _seed_case(after_of):
+    import cv2
+
+    from woolview.dense.descriptors import describe, descriptor_field
+    from woolview.dense.seeds import wide_seeds
+
+    rng = np.random.default_rng(3)
+    tex = cv2.GaussianBlur(rng.uniform(0, 255, (260, 420)).astype(np.float32), (0, 0), 2.0)
+    before = np.repeat(tex[..., None], 3, 2).astype(np.uint8)
+    pts = np.stack(np.meshgrid(np.arange(120, 220, 12), np.arange(90, 170, 12)), -1).reshape(-1, 2)
+    desc = describe(descriptor_field(before, 6), pts)
+    after = after_of(before, rng)
+    return pts, wide_seeds(descriptor_field(after, 6), desc, pts.astype(float), pts.astype(float),
+                           np.ones(after.shape[:2], bool), load_weights(DEFAULT_MODEL_PATH),
+                           radius=100, step=4, ratio=0.9, filter_k=8, tau=0.5, k=5,
+                           threshold=0.5, residual_scale=12.0)
+
+
+def test_wide_seeds_find_a_flap_that_slid_far():
+    shift = np.array([70, -12])
+    pts, res = _seed_case(lambda b, rng: np.roll(b, (shift[1], shift[0]), axis=(0, 1)))
+    # the prediction is 71 px off: far outside the growth's window, inside the seed window
+    assert len(res.index) >= 0.8 * len(pts) and res.searched == len(pts)
+    np.testing.assert_allclose(res.after_xy - pts[res.index], np.tile(shift, (len(res.index), 1)),
+                               atol=2.0)
+    assert (res.prob >= 0.5).all() and res.inputs.shape == (len(res.index), 6)
+
+
+def test_wide_seeds_reject_unrelated_wool():
+    pts, res = _seed_case(lambda b, rng: rng.uniform(0, 255, b.shape).astype(np.uint8))
+    assert len(res.index) <= 0.1 * len(pts)

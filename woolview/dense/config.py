@@ -70,6 +70,23 @@ class DenseConfig(BaseModel):
         0, ge=0, description="also run that filter during the growth after this many accepted "
         "matches, so that pruned ones stop serving as neighbours (0: only at the end)"
     )
+    seed_rounds: int = Field(
+        1, ge=0, le=8, description="rounds of wide-search seeding for the points the growth "
+        "left (flaps that slid or tore loose), each followed by more growth (0: off)"
+    )
+    seed_spacing: float = Field(20.0, gt=0.0, description="at most one seed point per cell of this size")
+    seed_radius: int = Field(160, ge=1, le=512, description="half-width of the seed search window")
+    seed_step: int = Field(8, ge=1, le=32, description="spacing of the seed window positions")
+    seed_bin_size: int = Field(
+        8, ge=2, le=64, description="SIFT cell width of the seed search's descriptors "
+        "(the growth's bin_size: its descriptors are reused)"
+    )
+    seed_ratio: float = Field(
+        0.9, gt=0.0, le=1.0, description="seed ratio test: best over second-best distance"
+    )
+    seed_threshold: float = Field(
+        0.5, ge=0.0, lt=1.0, description="MLP probability a seed needs against its fellow seeds"
+    )
     arap_iterations: int = Field(60, ge=1, le=1000, description="local-global iterations per re-fit")
     arap_tol: float = Field(0.05, gt=0.0, description="ARAP re-fit stop: largest vertex step")
     model_path: Path | None = Field(

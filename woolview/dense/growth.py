@@ -20,6 +20,12 @@ On the 15 real pairs the first gives far fewer gross errors (moved-marker p90
 wool stretches. After the growth the rigidity filter of chapter 3 (eq. 3.2) is
 run once over sparse + added matches and the added ones it prunes are dropped;
 the ARAP deformation is then re-fitted to everything.
+
+Wool the growth did not reach (typically a flap that slid or tore loose and
+moved far against its neighbours) is then seeded (``seed_rounds``,
+:mod:`woolview.dense.seeds`): a wide-window search with a ratio test and the
+rigidity filter over the seed candidates alone; the accepted seeds join the
+inliers and the growth resumes from them.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ from .coverage import coverage_mask, dense_grid
 from .descriptors import DescriptorField, describe, descriptor_field
 from .features import RESIDUAL_SCALE, input_vector, kabsch_rotation
 from .model import MLPWeights, load_weights
+from .seeds import spread_out, wide_seeds
 
 __all__ = ["DenseResult", "densify", "refit_deformation"]
 
@@ -79,6 +86,9 @@ class DenseResult:
     pruned : int
         Matches the growth accepted but the final rigidity filter dropped
         (not in ``matches``).
+    seeds : list of dict
+        Per seeding round (:mod:`woolview.dense.seeds`): points searched, passing
+        the ratio test, passing the rigidity filter, seeds added, seconds.
     """
 
     matches: Matches
@@ -91,6 +101,7 @@ class DenseResult:
     timings: dict[str, float] = field(default_factory=dict)
     inputs: np.ndarray | None = None
     pruned: int = 0
+    seeds: list[dict[str, Any]] = field(default_factory=list)
 
     def all_matches(self, sparse: Matches) -> Matches:
         """``sparse`` followed by the added matches."""
@@ -103,6 +114,7 @@ class DenseResult:
             "accepted": self.accepted,
             "pruned": self.pruned,
             "steps": len(self.steps),
+            "seeds": sum(r["seeds"] for r in self.seeds),
             "seconds": {k: round(v, 4) for k, v in self.timings.items()},
         }
 
@@ -218,7 +230,7 @@ def densify(
             deformation, sparse.before_xy, sparse.after_xy, before_mask,
             iterations=cfg.arap_iterations, tol=cfg.arap_tol, cancel=cancel)
     timings = {"descriptors": 0.0, "search": 0.0, "classify": 0.0, "refit": 0.0,
-               "post_filter": 0.0}
+               "seeds": 0.0, "post_filter": 0.0}
 
     shape = pair.shape
     covered, _ = coverage_mask(sparse.before_xy, shape, cfg.cover_radius)
@@ -246,145 +258,191 @@ def densify(
     fa: DescriptorField = descriptor_field(pair.after, cfg.bin_size, roi=after_mask)
     timings["descriptors"] = time.perf_counter() - t
 
-    new_b: list[np.ndarray] = []
-    new_a: list[np.ndarray] = []
-    new_p: list[np.ndarray] = []
-    new_x: list[np.ndarray] = []
-    inl_b = np.asarray(sparse.before_xy, np.float64)
-    inl_a = np.asarray(sparse.after_xy, np.float64)
-    tree = cKDTree(inl_b)
+    st = _Front(np.asarray(sparse.before_xy, np.float64), np.asarray(sparse.after_xy, np.float64))
+    pf = pts.astype(np.float64)
     n_pts = len(pts)
     pending = np.ones(n_pts, bool)
+    accepted = np.zeros(n_pts, bool)
     tries = np.zeros(n_pts, np.int64)
     last_dist = np.full(n_pts, np.inf)
     steps: list[dict[str, Any]] = []
-    since_refit = 0
-    since_filter = 0
-    n_dropped = 0
-    n_classified = 0
-    done = 0
-    pf = pts.astype(np.float64)
-    while True:
-        check_cancel(cancel)
-        idx = np.flatnonzero(pending)
-        if len(idx) == 0:
-            break
-        dist, _ = tree.query(pf[idx], k=1)
-        # a retried point must have come closer to the inliers than at its last try
-        eligible = (dist <= cfg.max_gap) & (dist < last_dist[idx] - 0.5 * cfg.grid_step)
-        if not eligible.any():
-            break
-        idx, dist = idx[eligible], dist[eligible]
-        order = np.argsort(dist, kind="stable")[: cfg.batch_size]
-        batch, bdist = idx[order], dist[order]
-        t0 = time.perf_counter()
-        d1 = pf[batch]
-        _, nb = tree.query(d1, k=cfg.k)
-        nb = nb.reshape(len(batch), cfg.k)
-        n1, n2 = inl_b[nb], inl_a[nb]
-        if cfg.predict == "neighbours":
-            centres = _local_rigid(d1, n1, n2)
-        else:
-            centres = deformation.transform(d1)
-        t1 = time.perf_counter()
-        cxy, e = search_candidates(fa, desc_b[batch], centres, allowed,
-                                   radius=cfg.search_radius, step=cfg.search_step,
-                                   keep=cfg.candidates, refine=cfg.refine)
-        t2 = time.perf_counter()
-        finite = np.isfinite(e)
-        x = input_vector(np.where(finite, e, 2.0), d1[:, None, :], cxy.astype(np.float64),
-                         n1[:, None], n2[:, None], c0, trim)
-        prob = weights.predict_proba(x.reshape(-1, x.shape[-1])).reshape(e.shape)
-        prob = np.where(finite, prob, 0.0)
-        j = np.argmax(prob, axis=1)
-        best = prob[np.arange(len(batch)), j]
-        ok = best >= cfg.threshold
-        t3 = time.perf_counter()
-        timings["search"] += t2 - t1
-        timings["classify"] += (t1 - t0) + (t3 - t2)
-        tried = finite.any(1)
-        n_classified += int(tried.sum())
-        tries[batch] += 1
-        last_dist[batch] = bdist
-        pending[batch] = False
-        retry = ~ok & (tries[batch] <= cfg.retries)
-        pending[batch[retry]] = True
-        n_ok = int(ok.sum())
-        refit = False
-        if n_ok:
-            ab = d1[ok]
-            aa = cxy[np.arange(len(batch)), j][ok].astype(np.float64)
-            new_b.append(ab)
-            new_a.append(aa)
-            new_p.append(best[ok])
-            new_x.append(x[np.arange(len(batch)), j][ok])
-            inl_b = np.concatenate([inl_b, ab])
-            inl_a = np.concatenate([inl_a, aa])
-            since_refit += n_ok
-            since_filter += n_ok
-            if cfg.post_filter_tau > 0 and cfg.filter_every and since_filter >= cfg.filter_every:
-                t4 = time.perf_counter()
-                new_b, new_a, new_p, new_x, dropped = _prune(
-                    inl_b, inl_a, len(sparse), (new_b, new_a, new_p, new_x), cfg, cancel)
-                inl_b = np.concatenate([inl_b[: len(sparse)], *new_b])
-                inl_a = np.concatenate([inl_a[: len(sparse)], *new_a])
-                n_dropped += dropped
-                since_filter = 0
-                timings["post_filter"] += time.perf_counter() - t4
-            tree = cKDTree(inl_b)
-            if (cfg.predict == "deformation" and cfg.refit_every
-                    and since_refit >= cfg.refit_every):
-                t4 = time.perf_counter()
-                deformation = refit_deformation(deformation, inl_b, inl_a, before_mask,
-                                                iterations=cfg.arap_iterations, tol=cfg.arap_tol,
-                                                cancel=cancel)
-                timings["refit"] += time.perf_counter() - t4
-                since_refit = 0
-                refit = True
-        done += int((~pending[batch]).sum())
-        steps.append({
-            "batch": len(batch), "classified": int(tried.sum()), "accepted": n_ok,
-            "inliers": len(inl_b), "nearest_inlier_px": float(np.median(bdist)),
-            "refit": refit, "seconds": time.perf_counter() - t0,
-        })
-        report(progress, STAGE, done / n_pts)
+    seed_log: list[dict[str, Any]] = []
+    n_sparse = len(sparse)
+    counters = {"classified": 0, "dropped": 0, "since_refit": 0, "since_filter": 0}
 
-    if new_b and cfg.post_filter_tau > 0:
+    def grow() -> None:
+        nonlocal deformation
+        while True:
+            check_cancel(cancel)
+            idx = np.flatnonzero(pending)
+            if len(idx) == 0:
+                return
+            dist, _ = st.tree.query(pf[idx], k=1)
+            # a retried point must have come closer to the inliers than at its last try
+            eligible = (dist <= cfg.max_gap) & (dist < last_dist[idx] - 0.5 * cfg.grid_step)
+            if not eligible.any():
+                return
+            idx, dist = idx[eligible], dist[eligible]
+            order = np.argsort(dist, kind="stable")[: cfg.batch_size]
+            batch, bdist = idx[order], dist[order]
+            t0 = time.perf_counter()
+            d1 = pf[batch]
+            _, nb = st.tree.query(d1, k=cfg.k)
+            nb = nb.reshape(len(batch), cfg.k)
+            n1, n2 = st.inl_b[nb], st.inl_a[nb]
+            if cfg.predict == "neighbours":
+                centres = _local_rigid(d1, n1, n2)
+            else:
+                centres = deformation.transform(d1)
+            t1 = time.perf_counter()
+            cxy, e = search_candidates(fa, desc_b[batch], centres, allowed,
+                                       radius=cfg.search_radius, step=cfg.search_step,
+                                       keep=cfg.candidates, refine=cfg.refine)
+            t2 = time.perf_counter()
+            finite = np.isfinite(e)
+            x = input_vector(np.where(finite, e, 2.0), d1[:, None, :], cxy.astype(np.float64),
+                             n1[:, None], n2[:, None], c0, trim)
+            prob = weights.predict_proba(x.reshape(-1, x.shape[-1])).reshape(e.shape)
+            prob = np.where(finite, prob, 0.0)
+            j = np.argmax(prob, axis=1)
+            best = prob[np.arange(len(batch)), j]
+            ok = best >= cfg.threshold
+            t3 = time.perf_counter()
+            timings["search"] += t2 - t1
+            timings["classify"] += (t1 - t0) + (t3 - t2)
+            tried = finite.any(1)
+            counters["classified"] += int(tried.sum())
+            tries[batch] += 1
+            last_dist[batch] = bdist
+            pending[batch] = False
+            retry = ~ok & (tries[batch] <= cfg.retries)
+            pending[batch[retry]] = True
+            accepted[batch[ok]] = True
+            n_ok = int(ok.sum())
+            refit = False
+            if n_ok:
+                st.add(d1[ok], cxy[np.arange(len(batch)), j][ok].astype(np.float64), best[ok],
+                       x[np.arange(len(batch)), j][ok])
+                counters["since_refit"] += n_ok
+                counters["since_filter"] += n_ok
+                if (cfg.post_filter_tau > 0 and cfg.filter_every
+                        and counters["since_filter"] >= cfg.filter_every):
+                    t4 = time.perf_counter()
+                    counters["dropped"] += st.prune(n_sparse, cfg, cancel)
+                    counters["since_filter"] = 0
+                    timings["post_filter"] += time.perf_counter() - t4
+                if (cfg.predict == "deformation" and cfg.refit_every
+                        and counters["since_refit"] >= cfg.refit_every):
+                    t4 = time.perf_counter()
+                    deformation = refit_deformation(deformation, st.inl_b, st.inl_a, before_mask,
+                                                    iterations=cfg.arap_iterations,
+                                                    tol=cfg.arap_tol, cancel=cancel)
+                    timings["refit"] += time.perf_counter() - t4
+                    counters["since_refit"] = 0
+                    refit = True
+            steps.append({
+                "batch": len(batch), "classified": int(tried.sum()), "accepted": n_ok,
+                "inliers": len(st.inl_b), "nearest_inlier_px": float(np.median(bdist)),
+                "refit": refit, "seconds": time.perf_counter() - t0,
+            })
+            report(progress, STAGE, min(0.99, float((~pending).sum()) / n_pts))
+
+    grow()
+    seed_fields: tuple[np.ndarray, DescriptorField] | None = None
+    for _ in range(cfg.seed_rounds):
+        check_cancel(cancel)
+        t4 = time.perf_counter()
+        dist, _ = st.tree.query(pf, k=1)
+        left = np.flatnonzero(~accepted & (dist > cfg.cover_radius))
+        left = left[spread_out(pf[left], cfg.seed_spacing)]
+        if len(left) <= cfg.k:
+            break
+        _, nb = st.tree.query(pf[left], k=cfg.k)
+        centres = _local_rigid(pf[left], st.inl_b[nb], st.inl_a[nb])
+        if seed_fields is None:
+            if cfg.seed_bin_size == cfg.bin_size:
+                seed_fields = (desc_b, fa)
+            else:
+                # other descriptors for the wide search (bigger cells: more distinctive)
+                fs = descriptor_field(pair.before, cfg.seed_bin_size, roi=_roi(pts, shape))
+                seed_fields = (describe(fs, pts),
+                               descriptor_field(pair.after, cfg.seed_bin_size, roi=after_mask))
+                del fs
+        seeds = wide_seeds(seed_fields[1], seed_fields[0][left], pf[left], centres, allowed,
+                           weights, radius=cfg.seed_radius, step=cfg.seed_step,
+                           ratio=cfg.seed_ratio, filter_k=cfg.post_filter_k,
+                           tau=cfg.post_filter_tau, k=cfg.k, threshold=cfg.seed_threshold,
+                           residual_scale=c0, trim=trim, cancel=cancel)
+        timings["seeds"] += time.perf_counter() - t4
+        seed_log.append({"searched": seeds.searched, "distinctive": seeds.distinctive,
+                         "rigid": seeds.rigid, "seeds": len(seeds.index),
+                         "seconds": time.perf_counter() - t4})
+        if len(seeds.index) == 0:
+            break
+        rows = left[seeds.index]
+        st.add(pf[rows], seeds.after_xy, seeds.prob, seeds.inputs)
+        accepted[rows] = True
+        pending[:] = ~accepted
+        tries[pending] = 0
+        grow()
+
+    if st.n_added and cfg.post_filter_tau > 0:
         # a last rigidity check of all matches together (thesis eq. 3.2): drops added
         # matches that the growth accepted but that their final neighbours disagree with
         t4 = time.perf_counter()
-        new_b, new_a, new_p, new_x, dropped = _prune(
-            inl_b, inl_a, len(sparse), (new_b, new_a, new_p, new_x), cfg, cancel)
-        inl_b = np.concatenate([inl_b[: len(sparse)], *new_b])
-        inl_a = np.concatenate([inl_a[: len(sparse)], *new_a])
-        n_dropped += dropped
+        counters["dropped"] += st.prune(n_sparse, cfg, cancel)
         timings["post_filter"] += time.perf_counter() - t4
-    if new_b and sum(len(v) for v in new_b):
+    if st.n_added:
         t4 = time.perf_counter()
-        deformation = refit_deformation(deformation, inl_b, inl_a, before_mask,
+        deformation = refit_deformation(deformation, st.inl_b, st.inl_a, before_mask,
                                         iterations=cfg.arap_iterations, tol=cfg.arap_tol,
                                         cancel=cancel)
         timings["refit"] += time.perf_counter() - t4
-        added = Matches(np.concatenate(new_b), np.concatenate(new_a), np.concatenate(new_p),
-                        origin="dense")
+        added = Matches(st.inl_b[n_sparse:], st.inl_a[n_sparse:], st.prob, origin="dense")
     else:
         added = empty.matches
     timings["total"] = time.perf_counter() - t_start
     report(progress, STAGE, 1.0)
-    inputs = np.concatenate(new_x) if new_x else np.empty((0, cfg.k + 1), np.float32)
-    return DenseResult(added, n_classified, len(added), n_pts, deformation, steps, covered,
-                       timings, inputs, n_dropped)
+    return DenseResult(added, counters["classified"], len(added), n_pts, deformation, steps,
+                       covered, timings,
+                       st.inputs if st.inputs is not None else np.empty((0, cfg.k + 1), np.float32),
+                       counters["dropped"], seed_log)
 
 
-def _prune(inl_b: np.ndarray, inl_a: np.ndarray, n_sparse: int, lists: tuple[list, ...],
-           cfg: DenseConfig, cancel: CancelArg) -> tuple[list, list, list, list, int]:
-    """Drop the added matches the rigidity filter prunes from sparse + added."""
-    if len(inl_b) <= cfg.post_filter_k + 1:
-        return (*lists, 0)  # type: ignore[return-value]
-    keep = arap_filter(inl_b, inl_a, k=cfg.post_filter_k, tau=cfg.post_filter_tau,
-                       cancel=cancel).inliers[n_sparse:]
-    out = [[np.concatenate(v)[keep]] if v else [] for v in lists]
-    return out[0], out[1], out[2], out[3], int((~keep).sum())
+class _Front:
+    """The inlier set of the growth: sparse matches first, then the added ones."""
+
+    def __init__(self, before_xy: np.ndarray, after_xy: np.ndarray) -> None:
+        self.inl_b = before_xy
+        self.inl_a = after_xy
+        self.n_sparse = len(before_xy)
+        self.prob = np.zeros(0)
+        self.inputs: np.ndarray | None = None
+        self.tree = cKDTree(before_xy)
+
+    @property
+    def n_added(self) -> int:
+        return len(self.inl_b) - self.n_sparse
+
+    def add(self, b: np.ndarray, a: np.ndarray, prob: np.ndarray, inputs: np.ndarray) -> None:
+        self.inl_b = np.concatenate([self.inl_b, b])
+        self.inl_a = np.concatenate([self.inl_a, a])
+        self.prob = np.concatenate([self.prob, prob])
+        self.inputs = inputs if self.inputs is None else np.concatenate([self.inputs, inputs])
+        self.tree = cKDTree(self.inl_b)
+
+    def prune(self, n_sparse: int, cfg: DenseConfig, cancel: CancelArg) -> int:
+        """Drop the added matches the rigidity filter prunes from sparse + added."""
+        if len(self.inl_b) <= cfg.post_filter_k + 1 or not self.n_added:
+            return 0
+        keep = arap_filter(self.inl_b, self.inl_a, k=cfg.post_filter_k, tau=cfg.post_filter_tau,
+                           cancel=cancel).inliers
+        keep[:n_sparse] = True
+        self.inl_b, self.inl_a = self.inl_b[keep], self.inl_a[keep]
+        self.prob = self.prob[keep[n_sparse:]]
+        self.inputs = self.inputs[keep[n_sparse:]]
+        self.tree = cKDTree(self.inl_b)
+        return int((~keep).sum())
 
 
 def _roi(pts: np.ndarray, shape: tuple[int, int]) -> np.ndarray:

@@ -1,0 +1,148 @@
+"""Seeds for wool the growth cannot reach: wide search, distinctiveness and mutual rigidity.
+
+The greedy growth predicts each point from its nearest inliers, so it follows
+wool that deforms smoothly but stops where a flap slid or tore loose and moved
+far (often 100 px and more) against the wool around it: the prediction is
+outside the search window, and a correct candidate would be rejected anyway
+because its neighbours across the tear disagree with it. For the points left
+over, :func:`wide_seeds` searches a much wider window around the same
+prediction, keeps only distinctive best candidates (Lowe's ratio of the best
+to the second-best local minimum of the descriptor distance), runs the
+rigidity filter of chapter 3 (eq. 3.2) over those candidates *alone*, so that
+a flap's matches are judged by each other and not by the wool across the tear,
+and finally asks the MLP about each survivor with its ``k`` nearest fellow
+survivors as neighbours. What passes joins the inlier set and the growth
+resumes from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..core.progress import CancelArg
+from ..filtering import arap_filter
+from .candidates import search_candidates
+from .descriptors import DescriptorField
+from .features import input_vector
+from .model import MLPWeights
+
+__all__ = ["SeedResult", "spread_out", "wide_seeds"]
+
+
+@dataclass
+class SeedResult:
+    """Seeds found by :func:`wide_seeds`.
+
+    Attributes
+    ----------
+    index : (S,) intp
+        Rows of the points given to :func:`wide_seeds`.
+    after_xy : (S, 2) float64
+    prob : (S,) float64
+        MLP inlier probability against the fellow seeds.
+    inputs : (S, k + 1) float32
+        The MLP inputs.
+    searched, distinctive, rigid : int
+        Points searched, passing the ratio test, passing the rigidity filter.
+    """
+
+    index: np.ndarray
+    after_xy: np.ndarray
+    prob: np.ndarray
+    inputs: np.ndarray
+    searched: int
+    distinctive: int
+    rigid: int
+
+
+def spread_out(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Indices of at most one point per ``spacing`` x ``spacing`` cell (the first one)."""
+    if len(points) == 0:
+        return np.zeros(0, np.intp)
+    cell = np.floor(np.asarray(points, np.float64) / float(spacing)).astype(np.int64)
+    _, first = np.unique(cell, axis=0, return_index=True)
+    return np.sort(first)
+
+
+def _empty(k: int, searched: int = 0, distinctive: int = 0, rigid: int = 0) -> SeedResult:
+    return SeedResult(np.zeros(0, np.intp), np.zeros((0, 2)), np.zeros(0),
+                      np.zeros((0, k + 1), np.float32), searched, distinctive, rigid)
+
+
+def wide_seeds(
+    field: DescriptorField,
+    desc: np.ndarray,
+    points: np.ndarray,
+    centres: np.ndarray,
+    allowed: np.ndarray,
+    weights: MLPWeights,
+    *,
+    radius: int,
+    step: int,
+    ratio: float,
+    filter_k: int,
+    tau: float,
+    k: int,
+    threshold: float,
+    residual_scale: float,
+    trim: int = 1,
+    cancel: CancelArg = None,
+) -> SeedResult:
+    """Mutually consistent distinctive matches of ``points`` found in a wide window.
+
+    Parameters
+    ----------
+    field : DescriptorField
+        Of the after image.
+    desc : (N, 128)
+        Descriptors of ``points``.
+    points : (N, 2)
+        Before positions.
+    centres : (N, 2)
+        Predicted after positions (window centres).
+    allowed : (H, W) bool
+        After pixels a match may lie on.
+    weights : MLPWeights
+    radius, step : int
+        Half-width and spacing of the wide window, px.
+    ratio : float
+        Keep a point when its best distance is below ``ratio`` times the
+        second-best local minimum's (a point with one local minimum passes).
+    filter_k, tau : int, float
+        Rigidity filter over the distinctive candidates alone (eq. 3.2).
+    k, threshold, residual_scale, trim
+        MLP neighbours (the nearest fellow survivors), acceptance threshold and
+        input settings (as in the growth).
+    cancel : CancelToken or callable, optional
+
+    Returns
+    -------
+    SeedResult
+    """
+    n = len(points)
+    if n <= max(filter_k, k):
+        return _empty(k, n)
+    xy, e = search_candidates(field, desc, centres, allowed, radius=radius, step=step, keep=2,
+                              refine=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(np.isfinite(e[:, 1]), e[:, 0] / e[:, 1], 0.0)
+    sel = np.flatnonzero(np.isfinite(e[:, 0]) & (r < ratio))
+    if len(sel) <= max(filter_k, k):
+        return _empty(k, n, len(sel))
+    b = np.asarray(points, np.float64)[sel]
+    a = xy[sel, 0].astype(np.float64)
+    keep = arap_filter(b, a, k=filter_k, tau=tau, cancel=cancel).inliers
+    distinctive = len(sel)
+    sel, b, a = sel[keep], b[keep], a[keep]
+    if len(sel) <= k:
+        return _empty(k, n, distinctive, len(sel))
+    _, nb = cKDTree(b).query(b, k=k + 1)
+    nb = nb[:, 1:]
+    x = input_vector(e[sel, 0], b, a, b[nb], a[nb], residual_scale, trim)
+    prob = weights.predict_proba(x)
+    ok = prob >= threshold
+    return SeedResult(sel[ok], a[ok], prob[ok].astype(np.float64), x[ok], n, distinctive,
+                      len(sel))
