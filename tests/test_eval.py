@@ -216,3 +216,19 @@ def test_added_matches_figure(tmp_path):
     assert load_image(p).shape[2] == 3
     with pytest.raises(ValueError, match="no correspondences"):
         added_matches_figure(img, img, _fake_run("a/00", "rigid", [1], [False]), tmp_path / "g.png")
+
+
+def test_write_evaluation_draws_added_matches_per_pair(synthetic_dataset, tmp_path):
+    from woolview.eval.report import write_evaluation
+    from woolview.eval.runner import Evaluation
+
+    dp = discover_dataset(synthetic_dataset)[0]
+    runs = [_fake_run(dp.name, "dense", [3, 40], [False, True], origin=["sparse", "dense"],
+                      edge=[False, True]),
+            _fake_run(dp.name, "sparse", [3, 40], [False, True], origin=["sparse", "sparse"],
+                      edge=[False, False])]
+    res = write_evaluation(Evaluation(["dense", "sparse"], runs, {}, {dp.name: dp}), tmp_path,
+                           title="t")
+    made = sorted(p.name for p in (tmp_path / "correspondences").iterdir())
+    assert made == [f"{dp.name.replace('/', '_')}_dense.png"]  # all-sparse runs get none
+    assert "| dense |" in res["summary"]
