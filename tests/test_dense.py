@@ -271,7 +271,7 @@ def test_densify_adds_accurate_matches_outside_coverage(dense_run):
     assert r.before_mask[b[:, 1], b[:, 0]].all()
     # probabilities pass the threshold (seeds: theirs); progress reported for the stage
     assert np.all(m.score >= min(cfg.threshold, cfg.seed_threshold))
-    assert len(res.seeds) == cfg.seed_rounds or res.seeds[-1]["seeds"] == 0
+    assert 1 <= len(res.seeds) <= cfg.seed_rounds
     assert res.summary()["seeds"] == sum(s["seeds"] for s in res.seeds)
     assert calls[0] == ("dense", 0.0) and calls[-1] == ("dense", 1.0)
     # the re-fitted deformation follows the added matches

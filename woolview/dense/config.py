@@ -77,9 +77,9 @@ class DenseConfig(BaseModel):
     seed_spacing: float = Field(20.0, gt=0.0, description="at most one seed point per cell of this size")
     seed_radius: int = Field(160, ge=1, le=512, description="half-width of the seed search window")
     seed_step: int = Field(8, ge=1, le=32, description="spacing of the seed window positions")
-    seed_bin_size: int = Field(
-        8, ge=2, le=64, description="SIFT cell width of the seed search's descriptors "
-        "(the growth's bin_size: its descriptors are reused)"
+    seed_bin_size: int | None = Field(
+        None, ge=2, le=64, description="SIFT cell width of the seed search's descriptors "
+        "(None: bin_size, whose descriptors are then reused)"
     )
     seed_ratio: float = Field(
         0.9, gt=0.0, le=1.0, description="seed ratio test: best over second-best distance"

@@ -35,7 +35,6 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
-import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -44,6 +43,7 @@ from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
 from ..core.types import ImagePair, Matches
 from ..deform import ARAPDeformation, Deformation, build_arap_solver, fit_arap
 from ..filtering import arap_filter
+from ..segment import edge_distance
 from .candidates import search_candidates
 from .config import DenseConfig
 from .coverage import coverage_mask, dense_grid
@@ -248,8 +248,7 @@ def densify(
     t = time.perf_counter()
     allowed = after_mask
     if cfg.min_edge_distance > 0:
-        d = cv2.distanceTransform(np.pad(after_mask, 1).astype(np.uint8), cv2.DIST_L2, 5)
-        allowed = d[1:-1, 1:-1] > cfg.min_edge_distance
+        allowed = edge_distance(after_mask) > cfg.min_edge_distance
     fb = descriptor_field(pair.before, cfg.bin_size, roi=_roi(pts, shape))
     desc_b = describe(fb, pts)
     del fb
@@ -267,7 +266,6 @@ def densify(
     last_dist = np.full(n_pts, np.inf)
     steps: list[dict[str, Any]] = []
     seed_log: list[dict[str, Any]] = []
-    n_sparse = len(sparse)
     counters = {"classified": 0, "dropped": 0, "since_refit": 0, "since_filter": 0}
 
     def grow() -> None:
@@ -328,7 +326,7 @@ def densify(
                 if (cfg.post_filter_tau > 0 and cfg.filter_every
                         and counters["since_filter"] >= cfg.filter_every):
                     t4 = time.perf_counter()
-                    counters["dropped"] += st.prune(n_sparse, cfg, cancel)
+                    counters["dropped"] += st.prune(cfg, cancel)
                     counters["since_filter"] = 0
                     timings["post_filter"] += time.perf_counter() - t4
                 if (cfg.predict == "deformation" and cfg.refit_every
@@ -360,7 +358,7 @@ def densify(
         _, nb = st.tree.query(pf[left], k=cfg.k)
         centres = _local_rigid(pf[left], st.inl_b[nb], st.inl_a[nb])
         if seed_fields is None:
-            if cfg.seed_bin_size == cfg.bin_size:
+            if cfg.seed_bin_size in (None, cfg.bin_size):
                 seed_fields = (desc_b, fa)
             else:
                 # other descriptors for the wide search (bigger cells: more distinctive)
@@ -390,7 +388,7 @@ def densify(
         # a last rigidity check of all matches together (thesis eq. 3.2): drops added
         # matches that the growth accepted but that their final neighbours disagree with
         t4 = time.perf_counter()
-        counters["dropped"] += st.prune(n_sparse, cfg, cancel)
+        counters["dropped"] += st.prune(cfg, cancel)
         timings["post_filter"] += time.perf_counter() - t4
     if st.n_added:
         t4 = time.perf_counter()
@@ -398,7 +396,7 @@ def densify(
                                         iterations=cfg.arap_iterations, tol=cfg.arap_tol,
                                         cancel=cancel)
         timings["refit"] += time.perf_counter() - t4
-        added = Matches(st.inl_b[n_sparse:], st.inl_a[n_sparse:], st.prob, origin="dense")
+        added = Matches(st.inl_b[st.n_sparse:], st.inl_a[st.n_sparse:], st.prob, origin="dense")
     else:
         added = empty.matches
     timings["total"] = time.perf_counter() - t_start
@@ -431,16 +429,17 @@ class _Front:
         self.inputs = inputs if self.inputs is None else np.concatenate([self.inputs, inputs])
         self.tree = cKDTree(self.inl_b)
 
-    def prune(self, n_sparse: int, cfg: DenseConfig, cancel: CancelArg) -> int:
+    def prune(self, cfg: DenseConfig, cancel: CancelArg) -> int:
         """Drop the added matches the rigidity filter prunes from sparse + added."""
         if len(self.inl_b) <= cfg.post_filter_k + 1 or not self.n_added:
             return 0
         keep = arap_filter(self.inl_b, self.inl_a, k=cfg.post_filter_k, tau=cfg.post_filter_tau,
                            cancel=cancel).inliers
-        keep[:n_sparse] = True
+        keep[: self.n_sparse] = True
+        added = keep[self.n_sparse :]
         self.inl_b, self.inl_a = self.inl_b[keep], self.inl_a[keep]
-        self.prob = self.prob[keep[n_sparse:]]
-        self.inputs = self.inputs[keep[n_sparse:]]
+        self.prob = self.prob[added]
+        self.inputs = self.inputs[added]
         self.tree = cKDTree(self.inl_b)
         return int((~keep).sum())
 

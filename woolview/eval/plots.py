@@ -9,6 +9,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..core.atomic import atomic_write_bytes
+from ..segment import edge_distance
 from .runner import EDGE_PX, Evaluation, PairRun, origin_counts
 
 NOISE_FLOOR_PX = 5.0
@@ -169,10 +170,7 @@ def added_matches_figure(
         ax.set_title(f"{label} photo", fontsize=9)
         ax.set_axis_off()
     if after_mask is not None:
-        import cv2
-
-        inner = cv2.distanceTransform(np.pad(after_mask, 1).astype(np.uint8), cv2.DIST_L2, 5)
-        band = inner[1:-1, 1:-1] > edge_px
+        band = edge_distance(after_mask) > edge_px
         axes[1].contour(after_mask.astype(float), levels=[0.5], colors="white", linewidths=0.6)
         axes[1].contour(band.astype(float), levels=[0.5], colors="white", linewidths=0.6,
                         linestyles="--")

@@ -10,8 +10,8 @@ from ..core.atomic import atomic_write_json, atomic_write_text
 from ..core.progress import CancelArg
 from ..io.dataset import DatasetPair
 from ..io.images import load_image
-from .ablations import ablation_methods
 from ..segment import segment_fleece
+from .ablations import ablation_methods
 from .plots import added_matches_figure, correspondence_bars, marker_error_overlay, violin_plot
 from .runner import (
     Evaluation,
@@ -41,31 +41,33 @@ def write_evaluation(evaluation: Evaluation, out: str | Path, *, title: str,
         methods = overlay_methods or evaluation.methods[:OVERLAY_METHODS_MAX]
         (out / "overlays").mkdir(exist_ok=True)
         for name, dp in evaluation.pairs.items():
-            if name not in evaluation.ground_truth or dp.after is None:
+            if dp.after is None:
                 continue
-            marker_error_overlay(load_image(dp.after), evaluation, name, methods,
-                                 out / "overlays" / f"{name.replace('/', '_')}.png")
-        _added_matches_figures(evaluation, out / "correspondences")
+            after = load_image(dp.after)
+            if name in evaluation.ground_truth:
+                marker_error_overlay(after, evaluation, name, methods,
+                                     out / "overlays" / f"{name.replace('/', '_')}.png")
+            _added_matches_figures(evaluation, dp, after, out / "correspondences")
     pooled = {m: evaluation.pooled(m) for m in evaluation.methods}
     atomic_write_json(out / "pooled.json", pooled)
     return {"summary": md, "pooled": pooled}
 
 
-def _added_matches_figures(evaluation: Evaluation, folder: Path) -> list[Path]:
-    """Fig. 4.10 for every run whose matches are not all sparse (one file per pair and method)."""
+def _added_matches_figures(evaluation: Evaluation, dp: DatasetPair, after: np.ndarray,
+                           folder: Path) -> list[Path]:
+    """Fig. 4.10 for every run of a pair whose matches are not all sparse."""
+    runs = [r for r in evaluation.runs if r.pair == dp.name and r.ok
+            and r.matches_origin is not None and (r.matches_origin != "sparse").any()]
+    if not runs or dp.before is None:
+        return []
+    before = load_image(dp.before)
+    after_mask = segment_fleece(after)
+    folder.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, dp in evaluation.pairs.items():
-        runs = [r for r in evaluation.runs if r.pair == name and r.ok
-                and r.matches_origin is not None and (r.matches_origin != "sparse").any()]
-        if not runs or dp.before is None or dp.after is None:
-            continue
-        before, after = load_image(dp.before), load_image(dp.after)
-        after_mask = segment_fleece(after)
-        folder.mkdir(parents=True, exist_ok=True)
-        for r in runs:
-            safe = f"{name}_{r.method}".replace("/", "_").replace(":", "_").replace("=", "-")
-            written.append(added_matches_figure(before, after, r, folder / f"{safe}.png",
-                                                after_mask=after_mask))
+    for r in runs:
+        safe = f"{dp.name}_{r.method}".replace("/", "_").replace(":", "_").replace("=", "-")
+        written.append(added_matches_figure(before, after, r, folder / f"{safe}.png",
+                                            after_mask=after_mask))
     return written
 
 

@@ -14,6 +14,7 @@ import numpy as np
 from ..core.errors import Cancelled, WoolviewError
 from ..core.progress import CancelArg, check_cancel
 from ..io.dataset import DatasetPair
+from ..segment import edge_distance
 from .markers_error import MarkerErrors, marker_errors, summarise
 from .methods import MaskCache, run_method, validate_spec
 
@@ -72,9 +73,7 @@ EDGE_PX = 50.0
 
 def near_edge(after_xy: np.ndarray, after_mask: np.ndarray, within: float = EDGE_PX) -> np.ndarray:
     """Whether each after point lies on the after fleece within ``within`` px of its edge."""
-    import cv2
-
-    dist = cv2.distanceTransform(np.pad(after_mask, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
+    dist = edge_distance(after_mask)
     xy = np.round(np.asarray(after_xy, np.float64)).astype(int).reshape(-1, 2)
     h, w = after_mask.shape
     ok = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)

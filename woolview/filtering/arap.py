@@ -247,6 +247,17 @@ def _grow(a):
 
 
 @njit(cache=True)
+def _next_neighbour(i, f1, alive, nbr, cand, ncand, ptr):
+    """Node ``i``'s next alive candidate, refilling its list when it runs out."""
+    while ptr[i] < ncand[i]:
+        q = cand[i, ptr[i]]
+        ptr[i] += 1
+        if alive[q]:
+            return q
+    return _refill_and_scan(i, f1, alive, nbr, cand, ncand, ptr)
+
+
+@njit(cache=True)
 def _init_graph(f1, f2, cand, ncand, k):
     n = f1.shape[0]
     alive = np.ones(n, dtype=np.bool_)
@@ -254,16 +265,7 @@ def _init_graph(f1, f2, cand, ncand, k):
     nbr = np.full((n, k), -1, dtype=np.int64)
     for i in range(n):
         for s in range(k):
-            c = -2
-            while ptr[i] < ncand[i]:
-                q = cand[i, ptr[i]]
-                ptr[i] += 1
-                if alive[q]:
-                    c = q
-                    break
-            if c == -2:
-                c = _refill_and_scan(i, f1, alive, nbr, cand, ncand, ptr)
-            nbr[i, s] = c
+            nbr[i, s] = _next_neighbour(i, f1, alive, nbr, cand, ncand, ptr)
     # Reverse adjacency as linked lists in a pool: the entries of head[j] name the
     # nodes that took j as a neighbour. Lists only grow; dead nodes are skipped.
     head = np.full(n, -1, dtype=np.int64)
@@ -344,15 +346,7 @@ def _prune(
             while nbr[i, slot] != j:
                 slot += 1
             nbr[i, slot] = -1
-            new = -2
-            while ptr[i] < ncand[i]:
-                q = cand[i, ptr[i]]
-                ptr[i] += 1
-                if alive[q]:
-                    new = q
-                    break
-            if new == -2:
-                new = _refill_and_scan(i, f1, alive, nbr, cand, ncand, ptr)
+            new = _next_neighbour(i, f1, alive, nbr, cand, ncand, ptr)
             nbr[i, slot] = new
             if new >= 0:
                 if nedge == enode.shape[0]:

@@ -1,5 +1,5 @@
 """Fleece segmentation: which pixels of a photograph are wool."""
 
-from .fleece import BACKGROUNDS, detect_background, mask_boundary, segment_fleece
+from .fleece import BACKGROUNDS, detect_background, edge_distance, mask_boundary, segment_fleece
 
-__all__ = ["BACKGROUNDS", "detect_background", "mask_boundary", "segment_fleece"]
+__all__ = ["BACKGROUNDS", "detect_background", "edge_distance", "mask_boundary", "segment_fleece"]

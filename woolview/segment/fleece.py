@@ -334,3 +334,19 @@ def _upsample(
         full = labels == best
     scale_sq = (height / mask.shape[0]) * (width / mask.shape[1])
     return _fill_holes(full, None if hole_area is None else hole_area * scale_sq)
+
+
+def edge_distance(mask: np.ndarray) -> np.ndarray:
+    """Distance of every mask pixel to the nearest pixel outside it (the image border
+    counts as outside); 0 outside the mask.
+
+    Parameters
+    ----------
+    mask : (H, W) bool
+
+    Returns
+    -------
+    (H, W) float32, px
+    """
+    m = np.pad(np.asarray(mask, bool), 1).astype(np.uint8)
+    return cv2.distanceTransform(m, cv2.DIST_L2, 5)[1:-1, 1:-1]
