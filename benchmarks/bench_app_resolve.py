@@ -44,7 +44,7 @@ def main() -> None:
     from woolview.app import commands as cmd
     from woolview.app.main_window import MainWindow
     from woolview.core.config import preset
-    from woolview.core.project import MatchRow
+    from woolview.core.tables import MatchRow
 
     app = QApplication.instance() or QApplication([])
     pairs = discover_dataset(dataset_path(sys.argv[1] if len(sys.argv) > 1 else None))

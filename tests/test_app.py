@@ -16,11 +16,13 @@ pytest.importorskip("pytestqt")
 from PySide6.QtCore import QPoint, Qt  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
-from woolview.core.config import preset  # noqa: E402
-from woolview.core.project import MatchRow, load_project  # noqa: E402
+from woolview import project as pj  # noqa: E402
 from woolview.app import commands as cmd  # noqa: E402
 from woolview.app.main_window import MainWindow  # noqa: E402
 from woolview.app.model import Selection  # noqa: E402
+from woolview.core.config import preset  # noqa: E402
+from woolview.core.tables import MatchRow  # noqa: E402
+from woolview.project import load_project  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "sample_data"
@@ -287,7 +289,7 @@ def test_save_reload_project_and_autosave_recovery(qtbot, window, tmp_path):
     assert window.save_project(path)
     assert not window.isWindowModified()
     doc = json.loads(path.read_text())
-    assert doc["schema"] == 1 and doc["summary"]["counts"]["removed_px"] > 0
+    assert doc["schema"] == pj.SCHEMA and doc["summary"]["counts"]["removed_px"] > 0
     n = len(m.matches)
 
     assert window.close_session()

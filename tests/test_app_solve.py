@@ -13,6 +13,7 @@ from woolview.app.solve import SolveEngine, SolveRequest, display_scale
 from woolview.core.config import preset
 from woolview.core.errors import Cancelled, TooFewMatchesError
 from woolview.core.types import ImagePair
+from woolview.fitting import map_wool
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
 
@@ -58,11 +59,14 @@ def test_display_map_is_the_full_map_subsampled():
                              after_mask=np.repeat(np.repeat(result.after_mask, 2, 0), 2, 1))
     engine = SolveEngine(big, r2, max_side=1400)
     assert engine.scale == 2
-    mx, my = engine.display_maps(deform2)
+    small = map_wool(deform2, bm, r2.after_mask, scale=engine.scale)
     fx, fy = deform2.dense_map(big.shape, bm)
-    assert mx.shape == fx[::2, ::2].shape
-    np.testing.assert_array_equal(mx, fx[::2, ::2])
-    np.testing.assert_array_equal(my, fy[::2, ::2])
+    assert small.map_x.shape == fx[::2, ::2].shape
+    np.testing.assert_array_equal(small.map_x, fx[::2, ::2])
+    np.testing.assert_array_equal(small.map_y, fy[::2, ::2])
+    full = map_wool(deform2, bm, r2.after_mask)
+    # the preview's removed wool is the full one seen at half resolution, up to its edge
+    assert np.mean(small.removed != full.removed[::2, ::2]) < 0.005
 
 
 def test_move_resolves_warm_and_add_rebuilds():
@@ -105,7 +109,10 @@ def test_output_from_result_matches_the_result():
     engine = SolveEngine(pair, result)
     out = engine.output_from_result(result)
     assert out.result is result and np.array_equal(out.removed, result.removed)
-    assert np.nanmax(out.residual) >= 0
+    m = result.matches
+    expected = np.linalg.norm(result.deformation.transform(m.before_xy) - m.after_xy, axis=1)
+    np.testing.assert_array_equal(out.residual, expected)
+    assert np.median(out.residual) < 2.0  # the deformation was fitted to these matches
 
 
 def test_non_mesh_models_are_refitted():

@@ -7,7 +7,7 @@ from typer.testing import CliRunner
 
 from woolview.cli import app
 from woolview.io import save_image
-from woolview.io.export import load_registration_npz
+from woolview.outputs import load_registration_npz
 from woolview.skirting import from_geojson
 
 ROOT = Path(__file__).resolve().parents[1]

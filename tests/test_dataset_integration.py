@@ -6,7 +6,7 @@ import pytest
 from woolview.core.config import preset
 from woolview.eval import error_stats, sample_map
 from woolview.io import discover_dataset
-from woolview.markers import load_pair_ground_truth
+from woolview.markers import load_marker_truth
 from woolview.pipeline import register
 
 pytestmark = pytest.mark.dataset
@@ -18,7 +18,7 @@ def runs(dataset_root):
     out = []
     for dp in discover_dataset(dataset_root):
         pair = dp.load()
-        gt = load_pair_ground_truth(dataset_root / dp.fleece, dp.step)
+        gt = load_marker_truth(dp, clean=(pair.before, pair.after))
         kept = ~gt.removed
         b, a = gt.before_xy[kept], gt.after_xy[kept]
         row = {"name": dp.name, "shape": pair.shape, "disp": np.linalg.norm(a - b, axis=1)}

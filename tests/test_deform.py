@@ -123,14 +123,15 @@ def test_arap_allow_scale_follows_uniform_stretch():
     assert e_scaled < e_classic
 
 
-def test_arap_resolve_matches_a_fresh_solve():
+def test_arap_refit_matches_a_fresh_solve():
     mask = _mask()
     p = _points(400)
     q = smooth_warp(p)
     d = fit_arap(p, q, mask, iterations=200, tol=1e-5)
     q2 = q.copy()
     q2[10] += [25.0, -10.0]
-    moved = d.resolve(q2, iterations=200, tol=1e-5)
+    moved = d.refit(p, q2, iterations=200, tol=1e-5)
+    assert moved.solver is d.solver  # same handles: the factorisation is reused
     fresh = fit_arap(p, q2, mask, iterations=200, tol=1e-5)
     test = _points(400, seed=2)
     np.testing.assert_allclose(moved.transform(test), fresh.transform(test), atol=0.05)
@@ -139,6 +140,37 @@ def test_arap_resolve_matches_a_fresh_solve():
     far = np.linalg.norm(test - p[10], axis=1) > 300
     shift = np.linalg.norm(moved.transform(test) - d.transform(test), axis=1)
     assert shift[near].mean() > 3 * shift[far].mean()
+
+
+def test_arap_refit_with_new_handles_rebuilds_on_the_same_mesh():
+    mask = _mask()
+    p = _points(400)
+    d = fit_arap(p, smooth_warp(p), mask, iterations=200, tol=1e-5)
+    p2 = np.vstack([p, [[300.0, 200.0]]])
+    q2 = smooth_warp(p2)
+    q2[-1] += [15.0, 0.0]
+    w = np.ones(len(p2))
+    w[-1] = 5.0
+    moved = d.refit(p2, q2, confidence=w, iterations=200, tol=1e-5)
+    assert moved.mesh is d.mesh and moved.solver is not d.solver
+    assert moved.solver.n_handles == len(p2)
+    fresh = fit_arap(p2, q2, mask, confidence=w, iterations=200, tol=1e-5)
+    test = _points(200, seed=3)
+    np.testing.assert_allclose(moved.transform(test), fresh.transform(test), atol=0.05)
+
+
+@pytest.mark.parametrize("scale", [2, 4, 3])
+def test_dense_map_preview_samples_the_full_map(scale):
+    """A preview map is the full map at every scale-th pixel (exact for ARAP lattices
+    the scale divides, the generic path otherwise), for ARAP and TPS alike."""
+    mask = _mask()
+    p = _points(300)
+    for d in (fit_arap(p, smooth_warp(p), mask), fit_tps(p, smooth_warp(p))):
+        full = d.dense_map(mask.shape, mask)
+        small = d.dense_map(mask.shape, mask, scale=scale)
+        assert small[0].shape == full[0][::scale, ::scale].shape
+        np.testing.assert_allclose(small[0], full[0][::scale, ::scale], atol=0.05, equal_nan=True)
+        np.testing.assert_allclose(small[1], full[1][::scale, ::scale], atol=0.05, equal_nan=True)
 
 
 def test_arap_dense_map_contract():

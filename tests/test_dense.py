@@ -1,44 +1,34 @@
-"""The sparse-to-dense stage (woolview.dense): features, training data, MLP, growth."""
+"""The sparse-to-dense stage (woolview.dense): features, model files, growth, seeds."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from tests.conftest import synthetic_pair
-from woolview.core.errors import Cancelled
+from woolview.core.config import DenseConfig, preset
+from woolview.core.errors import Cancelled, ConfigError
 from woolview.core.progress import CancelToken
 from woolview.core.types import Matches
 from woolview.dense import (
-    DEFAULT_MODEL_PATH,
-    KIND_INLIER,
-    KIND_NOISY,
-    KIND_OUTLIER,
-    DenseConfig,
-    DenseMLP,
-    TrainingPair,
-    build_training_set,
+    MLPWeights,
     coverage_mask,
     densify,
     input_vector,
-    kabsch_rotation,
-    load_model,
     load_weights,
     neighbour_residuals,
-    roc_auc,
-    roc_curve_plot,
-    save_model,
-    split_by_group,
-    train_mlp,
-    weights_of,
+    save_weights,
+    shipped_weights_path,
 )
-from woolview.dense.model import FORMAT
 from woolview.eval.metrics import sample_map
 
 # half-resolution synthetic pairs (1232 x 514): lengths are half the rig defaults
 HALF_RES = dict(grid_step=6, cover_radius=8.0, bin_size=4, search_radius=16, search_step=2,
                 seed_spacing=10.0, seed_radius=80, seed_step=4, seed_bin_size=6)
+
+
+def half_res(**more) -> "RegistrationConfig":  # noqa: F821
+    return preset("dense").with_overrides({f"dense.{k}": v for k, v in {**HALF_RES, **more}.items()})
 
 
 def _rot(theta: float) -> np.ndarray:
@@ -47,18 +37,6 @@ def _rot(theta: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- features
-
-
-def test_kabsch_recovers_rotation_and_is_proper():
-    rng = np.random.default_rng(0)
-    src = rng.normal(size=(7, 4, 2))
-    thetas = rng.uniform(-np.pi, np.pi, 7)
-    dst = np.einsum("nij,nkj->nki", np.stack([_rot(t) for t in thetas]), src)
-    rot = kabsch_rotation(src, dst)
-    np.testing.assert_allclose(rot, np.stack([_rot(t) for t in thetas]), atol=1e-12)
-    # a mirrored set has no proper rotation onto it: det stays +1
-    mirrored = src * np.array([1.0, -1.0])
-    np.testing.assert_allclose(np.linalg.det(kabsch_rotation(src, mirrored)), 1.0, atol=1e-12)
 
 
 def test_rigid_neighbourhood_has_zero_residual():
@@ -102,136 +80,58 @@ def test_displaced_outlier_has_larger_residuals():
     assert np.all((out[:, 1:] >= 0) & (out[:, 1:] < 1))
 
 
-# --------------------------------------------------------------------------- training data
+# --------------------------------------------------------------------------- model files
 
 
-def _training_pair(seed: int, group: str, n: int = 400) -> TrainingPair:
-    """Sparse matches taken from the true map (exact), markers from the sample."""
-    sp = synthetic_pair(seed)
+def _random_weights(n_inputs: int = 6, seed: int = 0, meta: dict | None = None) -> MLPWeights:
     rng = np.random.default_rng(seed)
-    kept = sp.before_mask & ~sp.removed
-    ys, xs = np.nonzero(kept)
-    pick = rng.choice(len(xs), n, replace=False)
-    b = np.column_stack([xs[pick], ys[pick]]).astype(np.float64)
-    a = np.column_stack([sp.map_x[ys[pick], xs[pick]], sp.map_y[ys[pick], xs[pick]]])
-    m = sp.markers
-    ok = ~m.removed
-    return TrainingPair(f"{group}/00", group, sp.before, sp.after, sp.before_mask,
-                        sp.after_mask, Matches(b, a), m.before_xy[ok], m.after_xy[ok])
+    layers = [(rng.normal(0, 0.5, (8, n_inputs)).astype(np.float32), rng.normal(0, 0.1, 8).astype(np.float32)),
+              (rng.normal(0, 0.5, (2, 8)).astype(np.float32), rng.normal(0, 0.1, 2).astype(np.float32))]
+    return MLPWeights(layers, rng.normal(0, 1, n_inputs).astype(np.float32),
+                      rng.uniform(0.5, 2, n_inputs).astype(np.float32), meta or {"k": n_inputs - 1})
 
 
-@pytest.fixture(scope="module")
-def training_set():
-    pairs = [_training_pair(0, "fleeceA"), _training_pair(1, "fleeceB")]
-    return build_training_set(pairs, k=5, seed=0, bin_size=4, max_points=300,
-                              return_kinds=True)
-
-
-def test_training_set_has_three_kinds_with_labels(training_set):
-    X, y, groups, kinds = training_set
-    assert X.shape == (len(y), 6) and X.dtype == np.float32
-    assert set(np.unique(kinds)) == {KIND_INLIER, KIND_OUTLIER, KIND_NOISY}
-    assert np.all(y[kinds == KIND_INLIER] == 1)
-    assert np.all(y[kinds == KIND_NOISY] == 1)
-    assert np.all(y[kinds == KIND_OUTLIER] == 0)
-    # balanced: as many outliers as inliers and noisy inliers together (a few dropped)
-    assert abs((y == 0).sum() - (y == 1).sum()) <= 0.05 * len(y)
-    # inliers have small residuals, noisy ones exactly one large residual
-    inl = X[kinds == KIND_INLIER, 1:]
-    noisy = X[kinds == KIND_NOISY, 1:]
-    out = X[kinds == KIND_OUTLIER, 1:]
-    assert np.median(inl.max(1)) < np.median(noisy.max(1))
-    assert np.median(np.sort(noisy, 1)[:, -2]) < 2 * np.median(np.sort(inl, 1)[:, -2]) + 0.02
-    assert np.median(out.mean(1)) > 2 * np.median(inl.mean(1))
-    assert set(groups) == {"fleeceA", "fleeceB"}
-
-
-def test_training_set_is_deterministic():
-    pairs = [_training_pair(0, "fleeceA", n=100)]
-    a = build_training_set(pairs, seed=3, bin_size=4)
-    b = build_training_set(pairs, seed=3, bin_size=4)
-    np.testing.assert_array_equal(a[0], b[0])
-    np.testing.assert_array_equal(a[1], b[1])
-
-
-def test_split_is_by_fleece(training_set):
-    _, _, groups, _ = training_set
-    val, train_g, val_g = split_by_group(groups, ["fleeceB"])
-    assert val_g == ["fleeceB"] and train_g == ["fleeceA"]
-    assert not set(groups[val]) & set(groups[~val])
-    val, train_g, val_g = split_by_group(groups, None)  # default: last fifth, at least one
-    assert len(val_g) == 1 and not set(train_g) & set(val_g)
-    with pytest.raises(ValueError):
-        split_by_group(groups, ["fleeceZ"])
-
-
-# --------------------------------------------------------------------------- MLP
-
-
-def _separable(n: int, seed: int):
-    rng = np.random.default_rng(seed)
-    y = rng.integers(0, 2, n)
-    X = rng.normal(0, 1, (n, 6)).astype(np.float32)
-    X[:, 0] += np.where(y == 1, -1.5, 1.5)
-    X[:, 1:] += np.where(y == 1, -1.0, 1.0)[:, None]
-    groups = np.where(np.arange(n) < n * 0.7, "f0", "f1")
-    return X, y, groups
-
-
-def test_tiny_training_learns_separable_problem():
-    X, y, groups = _separable(3000, 0)
-    model, hist = train_mlp(X, y, groups, val_fleeces=["f1"], epochs=8, lr=3e-3, batch=100,
-                            seed=0)
-    assert hist["val_fleeces"] == ["f1"] and hist["train_fleeces"] == ["f0"]
-    assert hist["n_train"] + hist["n_val"] == len(y)
-    assert hist["val_auc"] > 0.9
-    assert len(hist["train_loss"]) == 8 and hist["train_loss"][-1] < hist["train_loss"][0]
-    # reproducible with the same seed
-    model2, _ = train_mlp(X, y, groups, val_fleeces=["f1"], epochs=8, lr=3e-3, batch=100,
-                          seed=0)
-    for p, q in zip(model.parameters(), model2.parameters()):
-        torch.testing.assert_close(p, q)
-
-
-def test_train_cancel():
-    X, y, groups = _separable(500, 1)
-    token = CancelToken()
-    token.cancel()
-    with pytest.raises(Cancelled):
-        train_mlp(X, y, groups, val_fleeces=["f1"], epochs=3, cancel=token)
-
-
-def test_roc_auc_and_plot(tmp_path):
-    y = np.array([0, 0, 1, 1])
-    assert roc_auc(y, np.array([0.1, 0.4, 0.35, 0.8])) == pytest.approx(0.75)
-    assert roc_auc(y, np.array([0.1, 0.2, 0.3, 0.4])) == pytest.approx(1.0)
-    path = tmp_path / "roc.png"
-    auc = roc_curve_plot(y, np.array([0.1, 0.4, 0.35, 0.8]), path)
-    assert auc == pytest.approx(0.75)
-    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-
-
-def test_model_round_trip_weights_only(tmp_path):
-    torch.manual_seed(0)
-    model = DenseMLP(6)
-    model.set_normalisation(np.random.default_rng(0).normal(2.0, 3.0, (100, 6)))
-    path = save_model(model, tmp_path / "m.pt", {"k": 5, "residual_scale": 12.0})
-    blob = torch.load(path, weights_only=True)
-    assert blob["format"] == FORMAT and blob["meta"]["k"] == 5
-    loaded, meta = load_model(path)
-    assert meta["n_inputs"] == 6 and meta["hidden"] == [64, 64]
+def test_model_file_round_trip_needs_no_pickle(tmp_path):
+    w = _random_weights(meta={"k": 5, "residual_scale": 12.0})
+    path = save_weights(tmp_path / "m.npz", w)
+    with np.load(path, allow_pickle=False) as data:  # plain arrays and text only
+        assert str(data["format"]) == "woolview-dense-mlp/2"
+    back = load_weights(path)
+    assert back.meta == {"k": 5, "residual_scale": 12.0}
     x = np.random.default_rng(1).normal(0, 1, (50, 6)).astype(np.float32)
-    np.testing.assert_allclose(loaded.predict_proba(x), model.predict_proba(x), rtol=1e-6)
-    np.testing.assert_allclose(weights_of(loaded).predict_proba(x), model.predict_proba(x),
-                               rtol=1e-4, atol=1e-6)
+    np.testing.assert_array_equal(back.predict_proba(x), w.predict_proba(x))
 
 
-def test_shipped_model_loads():
-    if not DEFAULT_MODEL_PATH.is_file():
-        pytest.skip("resources/dense_mlp.pt is not present")
-    w = load_weights(DEFAULT_MODEL_PATH)
-    assert w.n_inputs == DenseConfig().k + 1
-    assert DEFAULT_MODEL_PATH.stat().st_size < 1_000_000
+@pytest.mark.parametrize("damage", ["truncated", "foreign", "meta", "shapes", "torch"])
+def test_damaged_model_files_give_a_clear_error(tmp_path, damage):
+    path = save_weights(tmp_path / "m.npz", _random_weights())
+    if damage == "truncated":
+        path.write_bytes(path.read_bytes()[:100])
+    elif damage == "foreign":
+        np.savez(path, a=np.zeros(3))
+    elif damage == "meta":
+        w = _random_weights()
+        arrays = {"format": np.array("woolview-dense-mlp/2"), "meta": np.array("[1, 2]"),
+                  "mean": w.mean, "std": w.std, "w0": w.layers[0][0], "b0": w.layers[0][1],
+                  "w1": w.layers[1][0], "b1": w.layers[1][1]}
+        np.savez(path, **arrays)
+    elif damage == "shapes":
+        w = _random_weights()
+        w.layers[1] = (w.layers[1][0][:, :5], w.layers[1][1])
+        save_weights(path, w)
+    else:
+        path = tmp_path / "m.pt"
+        path.write_bytes(b"PK\x03\x04 old torch file")
+    with pytest.raises(ConfigError):
+        load_weights(path)
+
+
+def test_shipped_model_is_package_data_and_loads():
+    path = shipped_weights_path()
+    assert path.is_file() and path.parent.name == "resources" and path.parent.parent.name == "woolview"
+    w = load_weights()
+    assert w.n_inputs == DenseConfig().k + 1 and path.stat().st_size < 1_000_000
+    assert set(w.meta["trained_on"]) >= {"fleece00", "fleece04"}
 
 
 # --------------------------------------------------------------------------- growth
@@ -241,16 +141,14 @@ def test_shipped_model_loads():
 def dense_run():
     from woolview.pipeline import register
 
-    if not DEFAULT_MODEL_PATH.is_file():
-        pytest.skip("resources/dense_mlp.pt is not present")
     sp = synthetic_pair(0)
     pair = sp.image_pair()
     r = register(pair, "sparse")
-    cfg = DenseConfig(**HALF_RES)
+    cfg = half_res()
     calls = []
-    res = densify(pair, r.before_mask, r.after_mask, r.matches, r.deformation, cfg,
+    res = densify(pair, r.before_mask, r.after_mask, r.matches, config=cfg,
                   progress=lambda stage, f: calls.append((stage, f)))
-    return sp, r, cfg, res, calls
+    return sp, r, cfg.dense, res, calls
 
 
 @pytest.mark.filterwarnings("ignore:dense model was trained")
@@ -274,25 +172,19 @@ def test_densify_adds_accurate_matches_outside_coverage(dense_run):
     assert 1 <= len(res.seeds) <= cfg.seed_rounds
     assert res.summary()["seeds"] == sum(s["seeds"] for s in res.seeds)
     assert calls[0] == ("dense", 0.0) and calls[-1] == ("dense", 1.0)
-    # the re-fitted deformation follows the added matches
-    fit = np.linalg.norm(res.deformation.transform(m.before_xy) - m.after_xy, axis=1)
-    assert np.median(fit) < 2.0
 
 
 @pytest.mark.filterwarnings("ignore:dense model was trained")
 def test_densify_cancel():
     from woolview.pipeline import register
 
-    if not DEFAULT_MODEL_PATH.is_file():
-        pytest.skip("resources/dense_mlp.pt is not present")
     sp = synthetic_pair(0)
     pair = sp.image_pair()
     r = register(pair, "sparse")
     token = CancelToken()
     token.cancel()
     with pytest.raises(Cancelled):
-        densify(pair, r.before_mask, r.after_mask, r.matches, r.deformation,
-                DenseConfig(**HALF_RES), cancel=token)
+        densify(pair, r.before_mask, r.after_mask, r.matches, config=half_res(), cancel=token)
     # cancelled mid-run, between batches
     seen = []
 
@@ -301,8 +193,8 @@ def test_densify_cancel():
         return len(seen) > 3
 
     with pytest.raises(Cancelled):
-        densify(pair, r.before_mask, r.after_mask, r.matches, r.deformation,
-                DenseConfig(**HALF_RES, batch_size=50), cancel=stop)
+        densify(pair, r.before_mask, r.after_mask, r.matches, config=half_res(batch_size=50),
+                cancel=stop)
 
 
 def test_config_rejects_unknown_fields_and_wrong_k(tmp_path):
@@ -310,15 +202,12 @@ def test_config_rejects_unknown_fields_and_wrong_k(tmp_path):
 
     with pytest.raises(ValidationError):
         DenseConfig(grid_stepp=4)
-    torch.manual_seed(0)
-    path = save_model(DenseMLP(4), tmp_path / "k3.pt", {"k": 3})
+    path = save_weights(tmp_path / "k3.npz", _random_weights(4, meta={"k": 3}))
     sp = synthetic_pair(0)
-    from woolview.core.errors import ConfigError
-
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="k=3"):
         densify(sp.image_pair(), sp.before_mask, sp.after_mask,
-                Matches(np.zeros((10, 2)), np.zeros((10, 2))), None,
-                DenseConfig(model_path=path))
+                Matches(np.zeros((10, 2)), np.zeros((10, 2))),
+                config=preset("dense", dense__model_path=path))
 
 
 # --------------------------------------------------------------------------- seeds
@@ -346,7 +235,7 @@ def _seed_case(after_of):
     desc = describe(descriptor_field(before, 6), pts)
     after = after_of(before, rng)
     return pts, wide_seeds(descriptor_field(after, 6), desc, pts.astype(float), pts.astype(float),
-                           np.ones(after.shape[:2], bool), load_weights(DEFAULT_MODEL_PATH),
+                           np.ones(after.shape[:2], bool), load_weights(),
                            radius=100, step=4, ratio=0.9, filter_k=8, tau=0.5, k=5,
                            threshold=0.5, residual_scale=12.0)
 

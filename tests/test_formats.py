@@ -12,9 +12,12 @@ import pytest
 
 from woolview.core.errors import Cancelled
 from woolview.core.progress import CancelToken
-from woolview.core.project import MarkerTable, MatchRow, MatchTable
+from woolview.core.tables import MarkerTable, MatchRow, MatchTable
 from woolview.core.types import Matches
+from woolview import batch, outputs
 from woolview.io import formats
+from woolview.markers import MarkerCorrespondences
+from woolview.markers import export as marker_export
 from woolview.io.images import load_image
 from woolview.markers.export import read_cvat, read_labelme, read_markers_csv
 
@@ -63,7 +66,7 @@ def test_matches_csv_and_json_round_trip(tmp_path):
 def test_save_masks(tmp_path):
     m = np.zeros((20, 30), bool)
     m[2:8, 3:9] = True
-    paths = formats.save_masks(tmp_path, SimpleNamespace(removed=m, before_mask=~m,
+    paths = outputs.save_masks(tmp_path, SimpleNamespace(removed=m, before_mask=~m,
                                                          after_mask=m))
     assert set(paths) == {"removed", "before_mask", "after_mask"}
     assert load_image(paths["removed"])[5, 5, 0] == 255
@@ -72,8 +75,8 @@ def test_save_masks(tmp_path):
 def test_export_pair_markers(tmp_path):
     mt = MarkerTable([[10, 20], [30, 40], [50, 60]], ["red", "blue", "green"],
                      [[12, 22], [55, 66], [70, 70]], ["red", "green", "white"], [0, -1, 1])
-    files = formats.export_pair_markers(
-        mt.to_correspondences(), tmp_path, name="sample", before_image=SAMPLE / "before.png",
+    files = marker_export.export_pair_markers(
+        MarkerCorrespondences.from_table(mt), tmp_path, name="sample", before_image=SAMPLE / "before.png",
         after_image=SAMPLE / "after.png", before_markers=SAMPLE / "before_markers.png",
         after_markers=SAMPLE / "after_markers.png")
     rows = read_markers_csv(files["csv"][0])
@@ -101,7 +104,7 @@ def _tiny_dataset(root: Path) -> Path:
 def test_export_dataset(tmp_path):
     root = _tiny_dataset(tmp_path / "data")
     seen = []
-    summary = formats.export_dataset(root, tmp_path / "out", "sparse",
+    summary = batch.export_dataset(root, tmp_path / "out", "sparse",
                                      marker_formats=("csv", "cvat"),
                                      progress=lambda s, f: seen.append(s))
     assert summary["failed"] == [] and summary["registered"][0]["pair"] == "fleece00/00"
@@ -119,4 +122,4 @@ def test_export_dataset_cancel(tmp_path):
     token = CancelToken()
     token.cancel()
     with pytest.raises(Cancelled):
-        formats.export_dataset(root, tmp_path / "out", cancel=token)
+        batch.export_dataset(root, tmp_path / "out", cancel=token)

@@ -59,7 +59,7 @@ def test_summary_and_files(exported):
     s, out = exported["summary"], exported["out"]
     assert s["n_pairs"] == 2 and s["n_exported"] == 1 and s["n_failed"] == 1
     assert s["failed"][0]["pair"] == "fleece01/00"
-    assert "marker image missing" in s["failed"][0]["error"]
+    assert "marker photo is missing" in s["failed"][0]["error"]
     assert s["n_markers"] == s["n_matched"] + s["n_removed"]
     assert s["n_markers"] > 5 and s["n_matched"] > 5
     assert set(s["files"]) == {*FORMATS, "overlays"}

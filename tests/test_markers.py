@@ -10,13 +10,14 @@ import pytest
 from scipy.spatial import cKDTree
 
 from woolview.core.errors import DatasetError, ImageMismatchError
+from woolview.io.dataset import DatasetPair, find_pairs
 from woolview.markers import (
     COLOURS,
     MarkerCorrespondences,
     Markers,
     detect_markers,
     draw_markers,
-    load_pair_ground_truth,
+    load_marker_truth,
     match_markers,
 )
 
@@ -269,9 +270,10 @@ def test_draw_markers() -> None:
         assert draw_markers(image, corr, side=side).shape == image.shape
 
 
-def test_load_pair_ground_truth_missing(tmp_path: Path) -> None:
-    with pytest.raises(DatasetError):
-        load_pair_ground_truth(tmp_path, 0)
+def test_marker_truth_needs_marker_photos(tmp_path: Path) -> None:
+    dp = DatasetPair("f", "00", tmp_path / "00_00.png", tmp_path / "00_02.png")
+    with pytest.raises(DatasetError, match="marker photo is missing"):
+        load_marker_truth(dp)
 
 
 # ---------------------------------------------------------------------------
@@ -294,8 +296,29 @@ def _need_dataset() -> None:
 )
 def test_dataset_pair(fleece: str, step: int) -> None:
     _need_dataset()
-    corr = load_pair_ground_truth(DATASET / fleece, step)
+    dp = next(p for p in find_pairs(DATASET / fleece) if int(p.step) == step)
+    corr = load_marker_truth(dp)
     n_after = len(corr.after)
     assert 45 <= len(corr) <= 70 and 45 <= n_after <= 70
     assert corr.n_matched / len(corr) > 0.85
     assert np.all(np.isfinite(corr.after_xy[corr.matched]))
+
+
+@pytest.mark.dataset
+def test_truth_of_a_jpeg_dataset_loads_through_its_own_paths(tmp_path: Path) -> None:
+    """The loader reads the files the discovered pair names, whatever their format."""
+    _need_dataset()
+    import cv2
+
+    from woolview.io.dataset import discover_dataset
+
+    folder = tmp_path / "fleece02"
+    folder.mkdir()
+    for stem in ("00_00", "00_02", "00_00_markers", "00_02_markers"):
+        img = cv2.imread(str(DATASET / "fleece02" / f"{stem}.png"))
+        cv2.imwrite(str(folder / f"{stem}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    (dp,) = discover_dataset(tmp_path)
+    assert dp.before_markers.suffix == ".jpg"
+    jpeg = load_marker_truth(dp)
+    png = load_marker_truth(next(p for p in find_pairs(DATASET / "fleece02") if p.step == "00"))
+    assert abs(len(jpeg) - len(png)) <= 3 and jpeg.n_matched >= 0.9 * png.n_matched

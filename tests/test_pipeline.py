@@ -7,7 +7,7 @@ from woolview.core.errors import Cancelled, TooFewMatchesError
 from woolview.core.progress import CancelToken
 from woolview.demo import _truth_from_pair, BundledSample, evaluate_on_sample
 from woolview.io import pair_from_arrays
-from woolview.pipeline import STAGES, register
+from woolview.pipeline import OPTIONAL_STAGES, STAGES, register
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +75,7 @@ def test_progress_reports_every_stage():
     register(sp.image_pair(), "sparse", progress=lambda s, f: seen.append((s, f)))
     stages = [s for s, _ in seen]
     for stage in STAGES:
-        assert stage in stages
+        assert (stage in stages) == (stage not in OPTIONAL_STAGES), stage
     assert all(0.0 <= f <= 1.0 for _, f in seen)
     assert stages.index("segment") < stages.index("filter") < stages.index("skirting")
 

@@ -1,5 +1,5 @@
-"""Project files (no Qt): round trip, migration hook, corrupt files, missing images,
-autosave and recovery, recent projects."""
+"""Project files (no Qt): round trip, migrations, corrupt files, missing images; the
+app's autosave and recovery and recent projects (woolview.app.state)."""
 
 import json
 import os
@@ -8,11 +8,15 @@ import time
 import numpy as np
 import pytest
 
-from woolview.core import project as pj
+from woolview import project as pj
+from woolview.app import state
 from woolview.core.config import preset
 from woolview.core.errors import ImageLoadError
-from woolview.core.project import MarkerTable, MatchRow, MatchTable, Project, ProjectError
+from woolview.core.tables import MarkerTable, MatchRow, MatchTable
 from woolview.core.types import Matches
+from woolview.io.dataset import dataset_pair_for
+from woolview.markers import MarkerCorrespondences
+from woolview.project import Project, ProjectError
 
 
 @pytest.fixture(autouse=True)
@@ -76,10 +80,10 @@ def test_marker_table_edits_keep_pairing_consistent():
     assert list(mt.pair) == [0, -1, 1]
     mt.set_pair(1, 1)  # steal after marker 1 from before marker 2
     assert list(mt.pair) == [0, 1, -1]
-    corr = mt.to_correspondences()
+    corr = MarkerCorrespondences.from_table(mt)
     assert list(corr.removed) == [False, False, True]
     assert np.allclose(corr.after_xy[1], [5.5, 6.5])
-    back = MarkerTable.from_correspondences(corr)
+    back = corr.to_table()
     assert list(back.pair) == [0, 1, -1]
 
 
@@ -179,42 +183,68 @@ def test_migration_hook(tmp_path, monkeypatch):
 def test_autosave_and_recovery(tmp_path):
     before, after = _images(tmp_path)
     path = pj.save_project(tmp_path / "p.woolview", Project(before, after, matches=_table()))
-    assert pj.newer_autosave(path) is None
+    assert state.newer_autosave(path) is None
     edited = pj.load_project(path)
     edited.matches.remove(0)
     time.sleep(0.01)
-    a = pj.write_autosave(edited, path)
+    a = state.write_autosave(edited, path)
     assert a == tmp_path / "p.woolview.autosave"
     os.utime(a, (time.time() + 5, time.time() + 5))
-    assert pj.newer_autosave(path) == a
-    rec = pj.load_autosave(a)
+    assert state.newer_autosave(path) == a
+    rec = state.load_autosave(a)
     assert len(rec.matches) == 3 and rec.autosave_of == path.resolve()
-    pj.remove_autosave(a)
-    assert pj.newer_autosave(path) is None
+    state.remove_autosave(a)
+    assert state.newer_autosave(path) is None
 
-    untitled = pj.write_autosave(Project(before, after), None, name="my pair", session="abc")
-    assert untitled.parent == pj.recovery_dir()
-    assert pj.recovery_files() == [untitled]
-    assert pj.load_autosave(untitled).before == before
+    untitled = state.write_autosave(Project(before, after), None, name="my pair", session="abc")
+    assert untitled.parent == state.recovery_dir()
+    assert state.recovery_files() == [untitled]
+    assert state.load_autosave(untitled).before == before
 
 
 def test_recent_projects(tmp_path):
     before, after = _images(tmp_path)
     a = pj.save_project(tmp_path / "a.woolview", Project(before, after))
     b = pj.save_project(tmp_path / "b.woolview", Project(before, after))
-    pj.add_recent(a)
-    pj.add_recent(b)
-    pj.add_recent(a)
-    assert pj.recent_projects() == [a, b]
+    state.add_recent(a)
+    state.add_recent(b)
+    state.add_recent(a)
+    assert state.recent_projects() == [a, b]
     b.unlink()
-    assert pj.recent_projects() == [a]
+    assert state.recent_projects() == [a]
 
 
-def test_marker_images_for(tmp_path):
+def test_dataset_pair_for_finds_marker_twins(tmp_path):
     before, after = _images(tmp_path)
-    assert pj.marker_images_for(before, after) is None
+    dp = dataset_pair_for(before, after)
+    assert dp.before_markers is None and dp.after_markers is None
     (tmp_path / "before_markers.png").write_bytes(b"x")
     (tmp_path / "after_markers.png").write_bytes(b"x")
-    found = pj.marker_images_for(before, after)
-    assert found == {"before_markers": tmp_path / "before_markers.png",
-                     "after_markers": tmp_path / "after_markers.png"}
+    dp = dataset_pair_for(before, after)
+    assert dp.before_markers == tmp_path / "before_markers.png"
+    assert dp.after_markers == tmp_path / "after_markers.png"
+
+
+def test_dataset_pair_for_a_step_uses_the_dataset_names(tmp_path):
+    """An after photo stood in for by the next step's before photo keeps the step's markers."""
+    for stem in ("00_00", "00_00_markers", "00_02_markers", "01_00"):
+        (tmp_path / f"{stem}.png").write_bytes(b"x")
+    dp = dataset_pair_for(tmp_path / "00_00.png", tmp_path / "01_00.png")
+    assert dp.name.endswith("/00") and dp.after_stand_in
+    assert dp.after_markers == tmp_path / "00_02_markers.png"
+
+
+def test_weights_round_trip_and_schema_1_migrates(tmp_path):
+    before, after = _images(tmp_path)
+    t = _table()
+    t.weight[1] = 0.25
+    path = pj.save_project(tmp_path / "p.woolview", Project(before, after, matches=t))
+    assert list(pj.load_project(path).matches.weight) == [1.0, 0.25, 1.0, 1.0]
+    doc = json.loads(path.read_text())
+    doc["schema"] = 1
+    doc["matches"]["columns"] = doc["matches"]["columns"][:-1]
+    doc["matches"]["rows"] = [r[:-1] for r in doc["matches"]["rows"]]
+    path.write_text(json.dumps(doc))
+    back = pj.load_project(path)
+    assert list(back.matches.weight) == [1.0] * 4
+    assert list(back.matches.origin) == list(t.origin)

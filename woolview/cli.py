@@ -73,7 +73,7 @@ def _build_config(preset_name: str, detector: Optional[str], filter_: Optional[s
 
 
 def _run(pair, cfg, out: Path, quiet: bool, extra_report: dict | None = None):
-    from .io.export import save_result
+    from .outputs import save_result
     from .pipeline import register
 
     with _StageProgress(enabled=not quiet) as bar:
@@ -203,25 +203,32 @@ def eval_(
 @app.command("train-dense")
 def train_dense(
     dataset: Path = typer.Argument(..., help="dataset folder with marker photos"),
-    out: Path = typer.Option(..., "-o", "--out", help="model file to write (.pt)"),
+    out: Path = typer.Option(..., "-o", "--out", help="model file to write (.npz)"),
     epochs: int = typer.Option(200, help="training epochs (thesis: 200)"),
     seed: int = typer.Option(0, help="random seed"),
     val_fleeces: str = typer.Option("", help="comma-separated fleeces held out for validation"),
+    leave_one_out: bool = typer.Option(
+        False, "--leave-one-out", help="also write one model per fleece trained without it "
+        "(<stem>_without_<fleece>.npz), for eval --held-out-models"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
 ) -> None:
     """Train the dense-match classifier from the marker ground truth (thesis 4.7.1)."""
-    from .dense import train_dense_model
-
     held = [v.strip() for v in val_fleeces.split(",") if v.strip()] or None
     try:
+        from .training.dense import train_dense_model
+
         with _StageProgress(enabled=not quiet) as bar:
             metrics = train_dense_model(dataset, out, val_fleeces=held, epochs=epochs, seed=seed,
+                                        leave_one_out=leave_one_out,
                                         command=" ".join(["woolview", "train-dense", *sys.argv[2:]]),
                                         progress=bar)
     except WoolviewError as exc:
         _fail(str(exc))
     auc = metrics.get("validation", {}).get("auc", metrics.get("auc"))
     out_console.print(f"wrote {out} (held-out AUC {auc})")
+    lofo = metrics.get("leave_one_fleece_out")
+    if lofo:
+        out_console.print(f"leave-one-fleece-out models: mean AUC {lofo['mean_auc']:.4f}")
 
 
 @app.command("markers")

@@ -13,7 +13,7 @@ from .eval import error_stats, map_error, mask_iou, sample_map
 from .skirting import distance_between_lines
 
 if TYPE_CHECKING:
-    from .pipeline import RegistrationResult
+    from .fitting import RegistrationResult
     from .synthetic import SampleTruth
 
 SAMPLE_DIR = Path(__file__).resolve().parents[1] / "sample_data"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from PySide6.QtGui import QUndoCommand
 
-from ..core.project import MatchRow
+from ..core.tables import MatchRow
 from .model import SessionModel
 
 

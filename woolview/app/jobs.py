@@ -6,7 +6,6 @@ library, and returns plain data; :mod:`.workers` runs them off the UI thread.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -15,11 +14,13 @@ import numpy as np
 
 from ..core.config import RegistrationConfig
 from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
-from ..core.project import MarkerTable, MatchTable
+from ..core.tables import MarkerTable, MatchTable
 from ..core.types import ImagePair
-from ..pipeline import RegistrationResult, fit_deformation, register
-from ..segment import segment_fleece
-from ..skirting import removed_mask, skirting_line, to_geojson
+from ..fitting import RegistrationResult, fit
+from ..io.dataset import DatasetPair
+from ..markers import MarkerCorrespondences
+from ..pipeline import register
+from ..skirting import to_geojson
 
 
 def run_registration(pair: ImagePair, config: RegistrationConfig,
@@ -32,66 +33,18 @@ def run_registration(pair: ImagePair, config: RegistrationConfig,
 def refit(pair: ImagePair, table: MatchTable, config: RegistrationConfig,
           progress: ProgressCallback | None = None,
           cancel: CancelArg = None) -> RegistrationResult:
-    """A registration from given correspondences (a reopened project): segment,
-    deform to the active matches, map and find the removed wool; no feature
-    detection. The result's ``putative`` are the active matches, all inliers."""
-    timings: dict[str, float] = {}
-
-    def stage(name: str, t0: float) -> None:
-        timings[name] = time.perf_counter() - t0
-        report(progress, name, 1.0)
-
-    sc = config.segment
-    t = time.perf_counter()
-    report(progress, "segment", 0.0)
-    before_mask = segment_fleece(pair.before, background=sc.background, scale=sc.scale)
-    after_mask = segment_fleece(pair.after, background=sc.background, scale=sc.scale)
-    stage("segment", t)
-    check_cancel(cancel)
-    handles = table.handles()
-    t = time.perf_counter()
-    deformation = fit_deformation(handles, before_mask, config, progress, cancel)
-    stage("deform", t)
-    check_cancel(cancel)
-    t = time.perf_counter()
-    map_x, map_y = deformation.dense_map(pair.shape, before_mask)
-    stage("map", t)
-    t = time.perf_counter()
-    sk = config.skirting
-    removed = removed_mask(before_mask, after_mask, map_x, map_y, min_area=sk.min_area,
-                           smooth_radius=sk.smooth_radius)
-    line = skirting_line(before_mask, removed, edge_margin=sk.edge_margin)
-    stage("skirting", t)
-    return RegistrationResult(
-        name=pair.name, config=config, before_mask=before_mask, after_mask=after_mask,
-        features_before=None, features_after=None, putative=handles,
-        inliers=np.ones(len(handles), bool), deformation=deformation, map_x=map_x,
-        map_y=map_y, removed=removed, skirting_line=line, timings=timings,
-    )
+    """A registration from the session's active correspondences (a reopened
+    project): ``woolview.fitting.fit``, no feature detection."""
+    return fit(pair, table.handles(), config, progress=progress, cancel=cancel)
 
 
-def load_marker_truth(images: dict[str, Path], before_clean: np.ndarray,
-                      after_clean: np.ndarray, progress: ProgressCallback | None = None,
-                      cancel: CancelArg = None) -> MarkerTable:
-    """Detect the markers in the marker photos beside a pair and pair them up
-    (``detect_markers`` with the clean photos, then ``match_markers``)."""
-    from ..io.images import load_image
-    from ..markers import detect_markers, match_markers
+def load_markers(pair: DatasetPair, clean: tuple[np.ndarray, np.ndarray],
+                 progress: ProgressCallback | None = None,
+                 cancel: CancelArg = None) -> MarkerTable:
+    """The marker ground truth of the session's pair (the loader ``eval`` uses too)."""
+    from ..markers import load_marker_truth
 
-    report(progress, "markers", 0.0)
-    bm = load_image(images["before_markers"])
-    am = load_image(images["after_markers"])
-    clean_b = before_clean if before_clean.shape == bm.shape else None
-    clean_a = after_clean if after_clean.shape == am.shape else None
-    before = detect_markers(bm, clean=clean_b)
-    report(progress, "markers", 0.4)
-    check_cancel(cancel)
-    after = detect_markers(am, clean=clean_a)
-    report(progress, "markers", 0.8)
-    check_cancel(cancel)
-    corr = match_markers(before, after)
-    report(progress, "markers", 1.0)
-    return MarkerTable.from_correspondences(corr)
+    return load_marker_truth(pair, clean=clean, progress=progress, cancel=cancel).to_table()
 
 
 @dataclass
@@ -133,7 +86,7 @@ def export_svg(path: Path, inp: ExportInputs) -> Path:
 def export_markers(out_dir: Path, inp: ExportInputs,
                    formats: tuple[str, ...] = ("csv", "json", "labelme", "cvat")
                    ) -> dict[str, list[Path]]:
-    from ..io.formats import export_pair_markers
+    from ..markers.export import export_pair_markers
 
     if inp.markers is None:
         raise ValueError("this session has no markers to export")
@@ -142,7 +95,7 @@ def export_markers(out_dir: Path, inp: ExportInputs,
     before = inp.pair.before_path or Path("before.png")
     after = inp.pair.after_path or Path("after.png")
     return export_pair_markers(
-        inp.markers.to_correspondences(), out_dir, name=inp.pair.name, before_image=before,
+        MarkerCorrespondences.from_table(inp.markers), out_dir, name=inp.pair.name, before_image=before,
         after_image=after, before_markers=imgs.get("before_markers", before),
         after_markers=imgs.get("after_markers", after), size=(w, h), formats=formats,
     )
@@ -154,8 +107,8 @@ def export_everything(out_dir: Path, inp: ExportInputs,
     """Every export of one pair into ``out_dir``: the files of ``save_result``,
     ``skirting_line.svg``, masks, ``correspondences.csv`` / ``.json`` and, with
     markers, the marker files under ``markers/``."""
-    from ..io.export import save_result
-    from ..io.formats import save_masks, save_matches_csv, save_matches_json
+    from ..io.formats import save_matches_csv, save_matches_json
+    from ..outputs import save_masks, save_result
 
     out_dir = Path(out_dir)
     report(progress, "export", 0.0)
@@ -180,7 +133,7 @@ def export_dataset(root: Path, out_dir: Path, config: RegistrationConfig,
                    marker_formats: tuple[str, ...], registrations: bool = True,
                    progress: ProgressCallback | None = None,
                    cancel: CancelArg = None) -> dict[str, Any]:
-    from ..io.formats import export_dataset as export
+    from ..batch import export_dataset as export
 
     return export(root, out_dir, config, registrations=registrations,
                   marker_formats=marker_formats, progress=progress, cancel=cancel)

@@ -7,7 +7,7 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
 
-from ..core.project import LAYERS, MarkerTable, MatchTable
+from ..core.tables import LAYERS, MarkerTable, MatchTable
 from .style import (
     LAYER_COLOURS,
     LINE_COLOUR,

@@ -13,9 +13,10 @@ import numpy as np
 from PySide6.QtCore import QObject, Signal
 from PySide6.QtGui import QUndoStack
 
-from ..core.project import MarkerTable, MatchRow, MatchTable
+from ..core.tables import MarkerTable, MatchRow, MatchTable
 from ..eval.markers_error import MarkerErrors, marker_errors
-from ..pipeline import RegistrationResult
+from ..markers import MarkerCorrespondences
+from ..fitting import RegistrationResult
 from .session import Session
 from .solve import SolveEngine, SolveOutput, SolveRequest
 from .workers import SolveThread
@@ -142,8 +143,11 @@ class SessionModel(QObject):
         self._errors_valid = False
         if table is not None:
             self.matchesChanged.emit()
-        if handles.before_xy.shape == m.before_xy.shape and np.array_equal(
-                handles.before_xy, m.before_xy) and np.array_equal(handles.after_xy, m.after_xy):
+        if handles.before_xy.shape == m.before_xy.shape and all(
+                np.array_equal(a, b) for a, b in ((handles.before_xy, m.before_xy),
+                                                  (handles.after_xy, m.after_xy),
+                                                  (handles.weight, m.weight),
+                                                  (handles.origin, m.origin))):
             residual = SolveEngine.residual(result.deformation, s.matches.before_xy,
                                             s.matches.after_xy)
             out = self.engine.output_from_result(result, self._generation, residual)
@@ -164,7 +168,8 @@ class SessionModel(QObject):
         self.solveStarted.emit(preview)
         self._thread.submit(SolveRequest(
             self._generation, t.before_xy[idx].copy(), t.after_xy[idx].copy(),
-            t.before_xy.copy(), t.after_xy.copy(), preview,
+            t.before_xy.copy(), t.after_xy.copy(), preview, t.origin[idx].copy(),
+            t.weight[idx].copy(),
         ))
 
     @property
@@ -199,7 +204,7 @@ class SessionModel(QObject):
         if s is None or s.result is None or s.markers is None or len(s.markers.pair) == 0:
             return None
         if not self._errors_valid:
-            corr = s.markers.to_correspondences()
+            corr = MarkerCorrespondences.from_table(s.markers)
             self._errors = marker_errors(s.result.map_x, s.result.map_y, s.result.removed, corr)
             self._errors_valid = True
         return self._errors

@@ -24,7 +24,7 @@ from PySide6.QtWidgets import (
 )
 
 from ..core.config import PRESETS, DeformConfig, FeatureConfig, FilterConfig, RegistrationConfig, preset
-from ..core.project import LAYERS
+from ..core.tables import LAYERS
 from .style import LAYER_COLOURS, LAYER_DEFAULT_VISIBLE, LAYER_TITLES, LINE_COLOUR, MARKER_COLOURS
 
 

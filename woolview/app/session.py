@@ -9,9 +9,12 @@ from typing import Any
 import numpy as np
 
 from ..core.config import RegistrationConfig, preset
-from ..core.project import MarkerTable, MatchTable, Project, new_session_id
+from ..core.tables import MarkerTable, MatchTable
+from ..io.dataset import DatasetPair
+from ..project import Project
+from .state import new_session_id
 from ..core.types import ImagePair
-from ..pipeline import RegistrationResult
+from ..fitting import RegistrationResult
 
 
 @dataclass
@@ -44,6 +47,16 @@ class Session:
     @property
     def shape(self) -> tuple[int, int]:
         return self.pair.shape
+
+    @property
+    def dataset_pair(self) -> DatasetPair:
+        """The pair's photos and marker photos, as the marker-truth loader reads them."""
+        images = self.marker_images or {}
+        return DatasetPair(
+            fleece="", step="", before=self.pair.before_path, after=self.pair.after_path,
+            before_markers=images.get("before_markers"), after_markers=images.get("after_markers"),
+            name_override=self.pair.name,
+        )
 
     def to_project(self, ui: dict[str, Any] | None = None) -> Project:
         if self.pair.before_path is None or self.pair.after_path is None:

@@ -17,7 +17,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from ..core.project import recent_projects, recovery_files
+from .state import recent_projects, recovery_files
 
 PATH_ROLE = Qt.ItemDataRole.UserRole + 1
 

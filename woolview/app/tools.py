@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 from PySide6.QtCore import QObject, Qt, Signal
 
-from ..core.project import LAYERS, MatchRow
+from ..core.tables import LAYERS, MatchRow
 from . import commands as cmd
 from .model import Selection, SessionModel
 from .style import LAYER_TITLES

@@ -9,10 +9,11 @@ from typing import TYPE_CHECKING, Any
 from PySide6.QtCore import QSettings, Qt
 from PySide6.QtWidgets import QFileDialog, QMessageBox
 
-from ..core import project as pj
+from .. import project as pj
 from ..core.errors import WoolviewError
-from ..core.project import Project
-from ..io import find_pair_in_folder, load_pair
+from ..project import Project
+from . import state
+from ..io import dataset_pair_for, find_pair_in_folder, load_pair
 from .dialogs import ShortcutsDialog
 from .session import Session
 
@@ -25,8 +26,8 @@ else:
 
 
 def app_settings() -> QSettings:
-    """UI preferences, kept beside the recent-projects list (``core.project.state_dir``)."""
-    return QSettings(str(pj.state_dir() / "app.ini"), QSettings.Format.IniFormat)
+    """UI preferences, kept beside the recent-projects list (``app.state.state_dir``)."""
+    return QSettings(str(state.state_dir() / "app.ini"), QSettings.Format.IniFormat)
 
 
 def sample_dir() -> Path:
@@ -136,7 +137,9 @@ class FilesMixin(_Base):
             return False
         self._end_session()
         if project is None:
-            images = pj.marker_images_for(before, after)
+            dp = dataset_pair_for(before, after)
+            images = ({"before_markers": dp.before_markers, "after_markers": dp.after_markers}
+                      if dp.before_markers and dp.after_markers else None)
             session = Session(pair, self.run_panel.config(), marker_images=images)
         else:
             images = project.marker_images
@@ -163,18 +166,18 @@ class FilesMixin(_Base):
             return False
         path = Path(path)
         try:
-            auto = pj.newer_autosave(path) if path.suffix == pj.SUFFIX else None
+            auto = state.newer_autosave(path) if path.suffix == pj.SUFFIX else None
             if auto is not None and self.ask(
                     "Recover unsaved changes?",
                     f"An autosave of {path.name} newer than the project was found "
                     f"({time.strftime('%Y-%m-%d %H:%M', time.localtime(auto.stat().st_mtime))}). "
                     "woolview may have closed without saving. Recover it?",
                     ("Recover", "Open the saved project")) == "Recover":
-                project = pj.load_autosave(auto)
+                project = state.load_autosave(auto)
                 recovered = True
             else:
                 if auto is not None:  # the user chose the saved project over the autosave
-                    pj.remove_autosave(auto)
+                    state.remove_autosave(auto)
                 project = pj.load_project(path, check_images=False)
                 recovered = False
         except WoolviewError as exc:
@@ -185,7 +188,7 @@ class FilesMixin(_Base):
         ok = self.open_pair(project.before, project.after, name=project.name, project=project,
                             project_path=path if path.suffix == pj.SUFFIX else None)
         if ok:
-            pj.add_recent(path)
+            state.add_recent(path)
             if recovered:
                 self.model.mark_dirty()
                 self.statusBar().showMessage("Recovered unsaved changes from the autosave", 8000)
@@ -194,7 +197,7 @@ class FilesMixin(_Base):
     def recover_session(self, autosave: Path) -> bool:
         """Open the autosave of a session that was never saved."""
         try:
-            project = pj.load_autosave(autosave)
+            project = state.load_autosave(autosave)
         except WoolviewError as exc:
             self.show_error("Cannot recover the session", str(exc))
             return False
@@ -242,7 +245,7 @@ class FilesMixin(_Base):
     def _end_session(self) -> None:
         self.cancel_run()
         if self._autosave_file is not None:
-            pj.remove_autosave(self._autosave_file)
+            state.remove_autosave(self._autosave_file)
             self._autosave_file = None
 
     def ui_state(self) -> dict[str, Any]:
@@ -277,11 +280,11 @@ class FilesMixin(_Base):
             self.show_error("Cannot save the project", str(exc))
             return False
         if self._autosave_file is not None:
-            pj.remove_autosave(self._autosave_file)
+            state.remove_autosave(self._autosave_file)
             self._autosave_file = None
         s.project_path = written
-        pj.remove_autosave(pj.autosave_path(written))
-        pj.add_recent(written)
+        state.remove_autosave(state.autosave_path(written))
+        state.add_recent(written)
         self.model.mark_saved()
         self._update_title()
         self.statusBar().showMessage(f"Saved {written}", 6000)
@@ -293,7 +296,7 @@ class FilesMixin(_Base):
         if s is None or not self.model.dirty or s.pair.before_path is None:
             return None
         try:
-            target = pj.write_autosave(s.to_project(self.ui_state()), s.project_path,
+            target = state.write_autosave(s.to_project(self.ui_state()), s.project_path,
                                        name=s.pair.name, session=s.session_id)
         except (OSError, WoolviewError, ValueError) as exc:
             self.statusBar().showMessage(f"Autosave failed: {exc}", 8000)
@@ -323,7 +326,7 @@ class FilesMixin(_Base):
 
     def _fill_recent_menu(self) -> None:
         self.recent_menu.clear()
-        for p in pj.recent_projects():
+        for p in state.recent_projects():
             a = self.recent_menu.addAction(str(p))
             a.triggered.connect(lambda checked=False, p=p: self.open_project(p))
         if not self.recent_menu.actions():

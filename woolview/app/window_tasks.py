@@ -7,8 +7,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..core.config import RegistrationConfig
-from ..core.project import MatchTable
-from ..pipeline import STAGES, RegistrationResult
+from ..core.tables import MatchTable
+from ..fitting import RegistrationResult
+from ..pipeline import STAGES
 from . import jobs
 from .dialogs import DatasetExportDialog
 from .workers import Task
@@ -70,9 +71,9 @@ class TasksMixin(_Base):
         if s is None or not s.marker_images:
             self.statusBar().showMessage("No marker photos (*_markers.png) beside this pair", 6000)
             return None
-        images, before, after = dict(s.marker_images), s.pair.before, s.pair.after
+        dp, clean = s.dataset_pair, (s.pair.before, s.pair.after)
         return self._start_task(
-            "markers", lambda p, c: jobs.load_marker_truth(images, before, after, p, c),
+            "markers", lambda p, c: jobs.load_markers(dp, clean, p, c),
             lambda table: self.model.set_markers(table), label="Detecting markers",
             show_progress=False)
 
@@ -128,7 +129,7 @@ class TasksMixin(_Base):
     def _run_finished(self, result: RegistrationResult) -> None:
         s = self.model.session
         assert s is not None
-        table = MatchTable.from_matches(result.putative, result.inliers)
+        table = MatchTable.from_result(result)
         if len(s.matches):
             table = table.carry_edits(s.matches)
         self.model.set_result(result, table)
@@ -171,8 +172,8 @@ class TasksMixin(_Base):
         h, w = inp.pair.shape
 
         def fn(progress, cancel) -> Any:
-            from ..io.export import save_registration_npz
-            from ..io.formats import save_masks, save_matches_csv, save_matches_json
+            from ..io.formats import save_matches_csv, save_matches_json
+            from ..outputs import save_masks, save_registration_npz
 
             if kind == "geojson":
                 return jobs.export_skirting_line(path, inp)

@@ -31,5 +31,10 @@ class DatasetError(WoolviewError):
     """A dataset folder does not follow the expected layout."""
 
 
-class Cancelled(WoolviewError):
-    """The run was cancelled by the caller."""
+class Cancelled(Exception):
+    """The run was cancelled by the caller.
+
+    Not a :class:`WoolviewError`: a cancel is no bad input, so code that records
+    a failing pair and goes on (evaluation, training, batch) lets it through and
+    the whole run stops.
+    """

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.errors import ConfigError, TooFewMatchesError
+from ..core.geometry import best_rotation
 from .base import Deformation
 
 KINDS = ("rigid", "similarity", "affine")
@@ -57,13 +58,10 @@ def fit_affine(
             raise TooFewMatchesError("matches are collinear; an affine fit is undetermined")
         a = np.linalg.solve(cov, sw.T @ d).T
     else:
-        cov = (d * w[:, None]).T @ s
-        u, sig, vt = np.linalg.svd(cov)
-        fix = np.diag([1.0, np.sign(np.linalg.det(u @ vt)) or 1.0])
-        r = u @ fix @ vt
+        r = best_rotation(s, d, weights=w)
         if kind == "similarity":
             var = (w * (s**2).sum(axis=1)).sum()
-            scale = float(np.trace(np.diag(sig) @ fix) / max(var, 1e-12))
+            scale = float((w * ((r @ s.T).T * d).sum(axis=1)).sum() / max(var, 1e-12))
             a = scale * r
         else:
             a = r

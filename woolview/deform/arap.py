@@ -21,9 +21,10 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from ..core.errors import TooFewMatchesError
+from ..core.geometry import rotation_from_sums
 from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
 from .affine import fit_affine
-from .base import Deformation
+from .base import Deformation, mask_outside
 from .mesh import GridMesh, grid_mesh
 
 
@@ -67,6 +68,7 @@ class ARAPSolver:
     edge_j: np.ndarray
     edge_w: np.ndarray
     rest_edges: np.ndarray
+    handles_xy: np.ndarray
     handles_b: sp.csr_matrix
     handle_c: np.ndarray
     _lu: object = field(repr=False)
@@ -86,18 +88,11 @@ class ARAPSolver:
         s01 = np.bincount(self.edge_i, w * e[:, 0] * d[:, 1], n)
         s10 = np.bincount(self.edge_i, w * e[:, 1] * d[:, 0], n)
         s11 = np.bincount(self.edge_i, w * e[:, 1] * d[:, 1], n)
-        theta = np.arctan2(s01 - s10, s00 + s11)
-        c, s = np.cos(theta), np.sin(theta)
+        rot = rotation_from_sums(s00 + s11, s01 - s10)
         if self.allow_scale:
-            num = c * (s00 + s11) + s * (s01 - s10)
+            num = rot[:, 0, 0] * (s00 + s11) + rot[:, 1, 0] * (s01 - s10)
             den = np.bincount(self.edge_i, w * (e**2).sum(axis=1), n)
-            scale = np.clip(num / np.maximum(den, 1e-12), 0.2, 5.0)
-            c, s = c * scale, s * scale
-        rot = np.empty((n, 2, 2))
-        rot[:, 0, 0] = c
-        rot[:, 0, 1] = -s
-        rot[:, 1, 0] = s
-        rot[:, 1, 1] = c
+            rot *= np.clip(num / np.maximum(den, 1e-12), 0.2, 5.0)[:, None, None]
         return rot
 
     def _rotate_rest(self, rot: np.ndarray, index: np.ndarray | None = None) -> np.ndarray:
@@ -270,6 +265,7 @@ def build_arap_solver(
         edge_j=edge_j,
         edge_w=edge_w,
         rest_edges=rest,
+        handles_xy=handles_xy.copy(),
         handles_b=b,
         handle_c=c,
         _lu=lu,
@@ -291,15 +287,21 @@ class ARAPDeformation(Deformation):
     def transform(self, xy: np.ndarray) -> np.ndarray:
         return self.mesh.interpolate(self.deformed, xy)
 
-    def dense_map(self, shape, mask=None, step: int = 1):
+    def dense_map(self, shape, mask=None, *, scale: int = 1, step: int = 1):
         """Per-pixel map, exact inside the mesh (``step`` is accepted for parity).
 
         Every lattice cell shares one pattern of barycentric weights, so the
-        whole image is four broadcast multiply-adds of lattice-node values.
+        whole image is four broadcast multiply-adds of lattice-node values; a
+        preview ``scale`` that divides the mesh spacing samples the same
+        pattern ``scale`` times coarser (other scales use the generic path).
         Outside the mesh the nodes carry the extrapolated map.
         """
         h, w = shape
+        k = int(scale)
         s = self.mesh.spacing
+        if k < 1 or k != scale or s % k:
+            return super().dense_map(shape, mask, scale=scale, step=k)
+        sk = s // k
         nr, nc = self.mesh.cell_kept.shape
         nr = max(nr, int(np.ceil(h / s)))
         nc = max(nc, int(np.ceil(w / s)))
@@ -310,36 +312,64 @@ class ARAPDeformation(Deformation):
         inside = nv >= 0
         sub = values[: nv.shape[0], : nv.shape[1]]
         sub[inside] = self.deformed[nv[inside]]
-        f = np.arange(s, dtype=np.float64) / s
+        f = np.arange(sk, dtype=np.float64) / sk
         fy, fx = np.meshgrid(f, f, indexing="ij")
         upper = fx >= fy
         w00 = np.where(upper, 1.0 - fx, 1.0 - fy)
         w01 = np.where(upper, fx - fy, 0.0)
         w10 = np.where(upper, 0.0, fy - fx)
         w11 = np.where(upper, fy, fx)
+        ph, pw = -(-h // k), -(-w // k)
         out = []
-        for k in range(2):
-            v = values[:, :, k]
+        for c in range(2):
+            v = values[:, :, c]
             full = (
                 v[:-1, None, :-1, None] * w00[None, :, None, :]
                 + v[:-1, None, 1:, None] * w01[None, :, None, :]
                 + v[1:, None, :-1, None] * w10[None, :, None, :]
                 + v[1:, None, 1:, None] * w11[None, :, None, :]
             )
-            out.append(full.reshape(nr * s, nc * s)[:h, :w].astype(np.float32))
-        map_x, map_y = out
-        if mask is not None:
-            outside = ~np.asarray(mask, dtype=bool)
-            map_x[outside] = np.nan
-            map_y[outside] = np.nan
-        return map_x, map_y
+            out.append(full.reshape(nr * sk, nc * sk)[:ph, :pw].astype(np.float32))
+        return mask_outside(out[0], out[1], mask, k)
 
-    def resolve(self, targets: np.ndarray, **kwargs) -> "ARAPDeformation":
-        """Re-solve with moved handle targets, warm-started from this solution."""
+    def refit(
+        self,
+        before_xy: np.ndarray,
+        after_xy: np.ndarray,
+        *,
+        confidence: np.ndarray | None = None,
+        iterations: int = 100,
+        tol: float = 0.02,
+        progress: ProgressCallback | None = None,
+        cancel: CancelArg = None,
+    ) -> "ARAPDeformation":
+        """Fit to correspondences on this mesh and solver settings, warm-started here.
+
+        Where the handles' before positions and confidences are the ones this
+        deformation was solved for (only after positions moved: a handle being
+        dragged), the factorised system is reused; otherwise it is rebuilt on
+        the same mesh. Either way the solve starts from this solution.
+
+        Parameters
+        ----------
+        before_xy, after_xy : (M, 2)
+        confidence : (M,), optional
+            Per-handle weight (default 1).
+        iterations, tol
+            See :meth:`ARAPSolver.solve`.
+        """
         if self.solver is None:
-            raise ValueError("this deformation keeps no solver to re-solve with")
-        x, n_iter = self.solver.solve(targets, x0=self.deformed, **kwargs)
-        return ARAPDeformation(self.mesh, x, self.solver, n_iter)
+            raise ValueError("this deformation keeps no solver to re-fit with")
+        s = self.solver
+        before_xy = np.asarray(before_xy, np.float64).reshape(-1, 2)
+        c = np.ones(len(before_xy)) if confidence is None else np.asarray(confidence, np.float64)
+        if not (s.handles_xy.shape == before_xy.shape and np.array_equal(s.handles_xy, before_xy)
+                and np.array_equal(s.handle_c, c)):
+            s = build_arap_solver(self.mesh, before_xy, handle_weight=s.handle_weight,
+                                  confidence=c, allow_scale=s.allow_scale)
+        x, n_iter = s.solve(after_xy, x0=self.deformed, iterations=iterations, tol=tol,
+                            progress=progress, cancel=cancel)
+        return ARAPDeformation(self.mesh, x, s, n_iter)
 
 
 def fit_arap(

@@ -27,6 +27,8 @@ class Deformation(ABC):
         self,
         shape: tuple[int, int],
         mask: np.ndarray | None = None,
+        *,
+        scale: int = 1,
         step: int = 4,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Per-pixel after-image coordinates for a before image of ``shape``.
@@ -34,23 +36,32 @@ class Deformation(ABC):
         Parameters
         ----------
         shape : (height, width)
+            Of the full-resolution before image.
         mask : (H, W) bool, optional
-            Pixels outside it are set to NaN (the map contract: NaN outside the
-            before fleece).
+            Full resolution; pixels outside it are NaN (the map contract: NaN
+            outside the before fleece).
+        scale : int
+            Sample every ``scale``-th before pixel (a preview); the values stay
+            full-resolution after-image coordinates. Pixel ``(i, j)`` of the
+            result is before pixel ``(scale * i, scale * j)``.
         step : int
-            Grid spacing in pixels at which the model is evaluated before
-            bilinear interpolation; 1 evaluates every pixel.
+            Grid spacing in full-resolution pixels at which the model is
+            evaluated before bilinear interpolation; 1 evaluates every sampled
+            pixel.
 
         Returns
         -------
-        map_x, map_y : (H, W) float32
+        map_x, map_y : (ceil(H / scale), ceil(W / scale)) float32
         """
         h, w = shape
-        if step <= 1:
-            ys, xs = np.mgrid[0:h, 0:w]
-            out = self.transform(np.column_stack([xs.ravel(), ys.ravel()]).astype(np.float64))
-            map_x = out[:, 0].reshape(h, w).astype(np.float32)
-            map_y = out[:, 1].reshape(h, w).astype(np.float32)
+        k = _check_scale(scale)
+        ph, pw = -(-h // k), -(-w // k)
+        if step <= k:
+            ys, xs = np.mgrid[0:ph, 0:pw]
+            pts = np.column_stack([xs.ravel() * k, ys.ravel() * k]).astype(np.float64)
+            out = self.transform(pts)
+            map_x = out[:, 0].reshape(ph, pw).astype(np.float32)
+            map_y = out[:, 1].reshape(ph, pw).astype(np.float32)
         else:
             gx = np.arange(0, w + step, step, dtype=np.float64)
             gy = np.arange(0, h + step, step, dtype=np.float64)
@@ -58,16 +69,29 @@ class Deformation(ABC):
             out = self.transform(np.column_stack([xx.ravel(), yy.ravel()]))
             cx = out[:, 0].reshape(len(gy), len(gx)).astype(np.float32)
             cy = out[:, 1].reshape(len(gy), len(gx)).astype(np.float32)
-            px = np.arange(w, dtype=np.float32) / step
-            py = np.arange(h, dtype=np.float32) / step
+            px = np.arange(pw, dtype=np.float32) * (k / step)
+            py = np.arange(ph, dtype=np.float32) * (k / step)
             sx, sy = np.meshgrid(px, py)
             map_x = cv2.remap(cx, sx, sy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             map_y = cv2.remap(cy, sx, sy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        if mask is not None:
-            outside = ~np.asarray(mask, dtype=bool)
-            map_x[outside] = np.nan
-            map_y[outside] = np.nan
-        return map_x, map_y
+        return mask_outside(map_x, map_y, mask, k)
+
+
+def _check_scale(scale: int) -> int:
+    k = int(scale)
+    if k < 1 or k != scale:
+        raise ValueError(f"scale must be a positive integer, got {scale!r}")
+    return k
+
+
+def mask_outside(map_x: np.ndarray, map_y: np.ndarray, mask: np.ndarray | None,
+                 scale: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Set the map to NaN outside the (full-resolution) ``mask`` sampled at ``scale``."""
+    if mask is not None:
+        outside = ~np.asarray(mask, dtype=bool)[::scale, ::scale]
+        map_x[outside] = np.nan
+        map_y[outside] = np.nan
+    return map_x, map_y
 
 
 class IdentityDeformation(Deformation):

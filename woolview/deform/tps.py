@@ -26,8 +26,8 @@ class TPSDeformation(Deformation):
             out[sl] = xy[sl] + self.interpolator(xy[sl])
         return out
 
-    def dense_map(self, shape, mask=None, step: int = 8):
-        return super().dense_map(shape, mask, step)
+    def dense_map(self, shape, mask=None, *, scale: int = 1, step: int = 8):
+        return super().dense_map(shape, mask, scale=scale, step=max(step, scale))
 
 
 def _thin_out(xy: np.ndarray, max_points: int, rng: np.random.Generator) -> np.ndarray:
@@ -51,6 +51,7 @@ def fit_tps(
     after_xy: np.ndarray,
     *,
     smoothing: float = 10.0,
+    weights: np.ndarray | None = None,
     max_controls: int = 2000,
     seed: int = 0,
 ) -> TPSDeformation:
@@ -60,6 +61,9 @@ def fit_tps(
     ----------
     smoothing : float
         Regularisation (0 interpolates the matches exactly).
+    weights : (N,), optional
+        Positive per-match weights: a match of weight ``w`` is smoothed with
+        ``smoothing / w`` (default 1 for all).
     max_controls : int
         The dense solve is cubic in the number of controls; larger match sets
         are thinned to an even spatial spread of this many.
@@ -69,8 +73,14 @@ def fit_tps(
     if len(src) < 3:
         raise TooFewMatchesError(f"a thin-plate spline needs at least 3 matches, got {len(src)}")
     keep = _thin_out(src, max_controls, np.random.default_rng(seed))
+    smooth: float | np.ndarray = smoothing
+    if weights is not None:
+        w = np.asarray(weights, dtype=np.float64).reshape(-1)[keep]
+        if not (np.isfinite(w).all() and (w > 0).all()):
+            raise ValueError("thin-plate spline weights must be finite and positive")
+        smooth = smoothing / w
     interp = RBFInterpolator(
-        src[keep], dst[keep] - src[keep], kernel="thin_plate_spline", smoothing=smoothing,
+        src[keep], dst[keep] - src[keep], kernel="thin_plate_spline", smoothing=smooth,
         degree=1,
     )
     return TPSDeformation(interp, src[keep])

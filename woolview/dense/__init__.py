@@ -1,13 +1,13 @@
 """Sparse-to-dense correspondences (thesis chapter 4, sections 4.3-4.5 and 4.7.1).
 
-``densify(pair, before_mask, after_mask, sparse, deformation, config)`` grows the
+``densify(pair, before_mask, after_mask, sparse, config=...)`` grows the
 ARAP-filtered sparse SIFT inliers into the deformed regions near the fleece edge:
 dense SIFT on a grid outside the sparse coverage, windowed search around the
-position predicted by the nearest inliers (or by the ARAP deformation, re-fitted
-as the set grows), an MLP on the descriptor distance and the neighbour-graph
-residuals, greedy growth nearest-first, a final rigidity check and an ARAP
-re-fit. ``train_dense_model(dataset, out)`` trains the MLP from the marker
-ground truth.
+position predicted by the nearest inliers (or by the deformation, re-fitted as
+the set grows), an MLP on the descriptor distance and the neighbour-graph
+residuals, greedy growth nearest-first and a final rigidity check. The caller
+fits the deformation of sparse + dense with :func:`woolview.fitting.fit`.
+:mod:`woolview.training.dense` trains the MLP from the marker ground truth.
 """
 
 from __future__ import annotations
@@ -15,41 +15,21 @@ from __future__ import annotations
 from .._lazy import lazy_getattr
 
 _LAZY = {
-    "DEFAULT_MODEL_PATH": ".config",
-    "DenseConfig": ".config",
-    "DenseMLP": ".model",
-    "DenseResult": ".growth",
     "DescriptorField": ".descriptors",
-    "KIND_INLIER": ".training",
-    "KIND_NOISY": ".training",
-    "KIND_OUTLIER": ".training",
+    "DenseResult": ".growth",
     "MLPWeights": ".model",
     "RESIDUAL_SCALE": ".features",
-    "TrainingPair": ".training",
-    "build_training_set": ".training",
     "coverage_mask": ".coverage",
-    "cross_validate_by_fleece": ".training",
     "dense_grid": ".coverage",
     "densify": ".growth",
     "describe": ".descriptors",
     "descriptor_field": ".descriptors",
     "input_vector": ".features",
-    "kabsch_rotation": ".features",
-    "load_model": ".model",
     "load_weights": ".model",
     "neighbour_residuals": ".features",
-    "refit_deformation": ".growth",
-    "roc_auc": ".training",
-    "roc_curve": ".training",
-    "roc_curve_plot": ".training",
-    "save_model": ".model",
+    "save_weights": ".model",
     "search_candidates": ".candidates",
-    "split_by_group": ".training",
-    "train_dense_model": ".training",
-    "train_mlp": ".training",
-    "training_pair": ".training",
-    "training_samples": ".training",
-    "weights_of": ".model",
+    "shipped_weights_path": ".model",
     "window_offsets": ".candidates",
 }
 

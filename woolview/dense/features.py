@@ -29,45 +29,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["RESIDUAL_SCALE", "input_vector", "kabsch_rotation", "neighbour_residuals"]
+from ..core.geometry import best_rotation
+
+__all__ = ["RESIDUAL_SCALE", "input_vector", "neighbour_residuals"]
 
 RESIDUAL_SCALE = 12.0
 """Default ``c0`` of the residual normalisation, px (full-resolution rig images)."""
-
-
-def kabsch_rotation(src: np.ndarray, dst: np.ndarray, valid: np.ndarray | None = None
-                    ) -> np.ndarray:
-    """Rotations ``R`` minimising ``sum_j ||dst_j - R src_j||^2`` for batches of 2-D sets.
-
-    The orthogonal Procrustes (Kabsch) problem with the reflection check:
-    of the SVD solution ``U V^T`` the sign of the last singular direction is
-    flipped whenever ``det < 0``, so ``det R = +1`` always. In 2-D that proper
-    rotation has the closed form ``theta = atan2(sum cross(src, dst),
-    sum dot(src, dst))``, which is what is evaluated (no SVD, fully vectorised).
-
-    Parameters
-    ----------
-    src, dst : (..., k, 2)
-        Point sets (offsets from their centres, or any vectors to align).
-    valid : (..., k) bool, optional
-        Pairs to use.
-
-    Returns
-    -------
-    (..., 2, 2) float64
-        Identity where the problem is undetermined (no usable pair).
-    """
-    src = np.asarray(src, np.float64)
-    dst = np.asarray(dst, np.float64)
-    if valid is None:
-        valid = np.ones(src.shape[:-1], bool)
-    dot = np.where(valid, (src * dst).sum(-1), 0.0).sum(-1)
-    cross = np.where(valid, src[..., 0] * dst[..., 1] - src[..., 1] * dst[..., 0], 0.0).sum(-1)
-    r = np.hypot(dot, cross)
-    ok = r > 0
-    c = np.where(ok, dot / np.where(ok, r, 1.0), 1.0)
-    s = np.where(ok, cross / np.where(ok, r, 1.0), 0.0)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
 def neighbour_residuals(d1: np.ndarray, d2: np.ndarray, n1: np.ndarray, n2: np.ndarray,
@@ -102,7 +69,7 @@ def neighbour_residuals(d1: np.ndarray, d2: np.ndarray, n1: np.ndarray, n2: np.n
     a = np.take_along_axis(a, order[..., None], -2)
     b = np.take_along_axis(b, order[..., None], -2)
     dist = np.take_along_axis(dist, order, -1)
-    rot = kabsch_rotation(b, a)
+    rot = best_rotation(b, a)
     res = np.sqrt(((a - np.einsum("...ij,...kj->...ki", rot, b)) ** 2).sum(-1))
     k = a.shape[-2]
     trim = min(int(trim), k - 2)
@@ -110,7 +77,7 @@ def neighbour_residuals(d1: np.ndarray, d2: np.ndarray, n1: np.ndarray, n2: np.n
         worst = np.argsort(-res, axis=-1, kind="stable")[..., :trim]
         use = np.ones(res.shape, bool)
         np.put_along_axis(use, worst, False, -1)
-        rot = kabsch_rotation(b, a, use)
+        rot = best_rotation(b, a, valid=use)
         res = np.sqrt(((a - np.einsum("...ij,...kj->...ki", rot, b)) ** 2).sum(-1))
     return res, dist
 

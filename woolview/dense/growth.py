@@ -13,13 +13,15 @@ inliers have come closer to it.
 
 The window is centred on the rigid fit of the point's ``k`` nearest inliers
 (``predict="neighbours"``, the default), which follows the growing set at once,
-or on the current ARAP deformation re-fitted to all inliers every
-``refit_every`` accepted matches, warm-started (``predict="deformation"``).
+or on the current deformation re-fitted to all inliers every ``refit_every``
+accepted matches (``predict="deformation"``; the configured model through
+:func:`woolview.fitting.fit_deformation`, warm-started where it can be).
 On the 15 real pairs the first gives far fewer gross errors (moved-marker p90
 29 px against 56 px): ARAP, being rigid, lags behind the matches where the
 wool stretches. After the growth the rigidity filter of chapter 3 (eq. 3.2) is
-run once over sparse + added matches and the added ones it prunes are dropped;
-the ARAP deformation is then re-fitted to everything.
+run once over sparse + added matches and the added ones it prunes are dropped.
+The deformation of sparse + added matches is then fitted by the caller with
+:func:`woolview.fitting.fit`, with whatever model the configuration names.
 
 Wool the growth did not reach (typically a flap that slid or tore loose and
 moved far against its neighbours) is then seeded (``seed_rounds``,
@@ -38,21 +40,23 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..core.config import DenseConfig, RegistrationConfig, preset
 from ..core.errors import ConfigError, TooFewMatchesError
+from ..core.geometry import best_rotation
 from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
 from ..core.types import ImagePair, Matches
-from ..deform import ARAPDeformation, Deformation, build_arap_solver, fit_arap
+from ..deform import Deformation
 from ..filtering import arap_filter
+from ..fitting import fit_deformation
 from ..segment import edge_distance
 from .candidates import search_candidates
-from .config import DenseConfig
 from .coverage import coverage_mask, dense_grid
 from .descriptors import DescriptorField, describe, descriptor_field
-from .features import RESIDUAL_SCALE, input_vector, kabsch_rotation
+from .features import RESIDUAL_SCALE, input_vector
 from .model import MLPWeights, load_weights
 from .seeds import spread_out, wide_seeds
 
-__all__ = ["DenseResult", "densify", "refit_deformation"]
+__all__ = ["DenseResult", "densify"]
 
 STAGE = "dense"
 
@@ -71,8 +75,6 @@ class DenseResult:
         ``len(matches)``.
     points : int
         Dense grid points outside the sparse coverage.
-    deformation : Deformation
-        ARAP deformation re-fitted to the sparse and the added matches.
     steps : list of dict
         Per growth step: batch size, classified, accepted, inliers so far,
         nearest-inlier distance of the batch, whether the deformation was
@@ -95,7 +97,6 @@ class DenseResult:
     candidates: int
     accepted: int
     points: int
-    deformation: Deformation
     steps: list[dict[str, Any]] = field(default_factory=list)
     covered: np.ndarray | None = None
     timings: dict[str, float] = field(default_factory=dict)
@@ -119,32 +120,13 @@ class DenseResult:
         }
 
 
-def refit_deformation(deformation: Deformation, before_xy: np.ndarray, after_xy: np.ndarray,
-                      before_mask: np.ndarray, *, iterations: int = 60, tol: float = 0.05,
-                      cancel: CancelArg = None) -> ARAPDeformation:
-    """ARAP fit to new matches on the mesh and settings of ``deformation``, warm-started.
-
-    A deformation that is not an :class:`ARAPDeformation` with a solver is
-    replaced by :func:`woolview.deform.fit_arap` with its default settings.
-    """
-    if isinstance(deformation, ARAPDeformation) and deformation.solver is not None:
-        s = deformation.solver
-        solver = build_arap_solver(deformation.mesh, before_xy, handle_weight=s.handle_weight,
-                                   allow_scale=s.allow_scale)
-        x, n_iter = solver.solve(after_xy, x0=deformation.deformed, iterations=iterations,
-                                 tol=tol, cancel=cancel)
-        return ARAPDeformation(deformation.mesh, x, solver, n_iter)
-    return fit_arap(before_xy, after_xy, before_mask, iterations=iterations, tol=tol,
-                    cancel=cancel)
-
-
 def _model_settings(weights: MLPWeights, config: DenseConfig) -> tuple[float, int]:
     """``(residual_scale, trim)`` of the model's inputs; checks ``k`` and the descriptor."""
     meta = weights.meta
     k = int(meta.get("k", config.k))
     if k != config.k or weights.n_inputs != config.k + 1:
         raise ConfigError(
-            f"dense model {config.resolved_model_path} was trained with k={k} neighbours, "
+            f"dense model {config.model_path or '(shipped)'} was trained with k={k} neighbours, "
             f"the configuration asks for k={config.k}"
         )
     trained_bin = meta.get("bin_size")
@@ -162,7 +144,7 @@ def _local_rigid(d1: np.ndarray, n1: np.ndarray, n2: np.ndarray) -> np.ndarray:
     """After position of ``d1`` under the rigid fit of its neighbours (B, k, 2)."""
     c1 = n1.mean(1)
     c2 = n2.mean(1)
-    rot = kabsch_rotation(n1 - c1[:, None], n2 - c2[:, None])
+    rot = best_rotation(n1 - c1[:, None], n2 - c2[:, None])
     return c2 + np.einsum("bij,bj->bi", rot, d1 - c1)
 
 
@@ -171,9 +153,9 @@ def densify(
     before_mask: np.ndarray,
     after_mask: np.ndarray,
     sparse: Matches,
-    deformation: Deformation | None,
-    config: DenseConfig | None = None,
     *,
+    config: RegistrationConfig | None = None,
+    deformation: Deformation | None = None,
     weights: MLPWeights | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelArg = None,
@@ -187,14 +169,16 @@ def densify(
         Fleece masks of the two photos.
     sparse : Matches
         Inlier matches of the sparse stage (after the ARAP filter).
-    deformation : Deformation or None
-        The deformation fitted to ``sparse`` (an :class:`ARAPDeformation` is
-        re-fitted on its own mesh and settings; anything else, or None, is
-        replaced by an ARAP fit with default settings).
-    config : DenseConfig, optional
+    config : RegistrationConfig, optional
+        ``dense`` holds this stage's settings; ``deform`` the model re-fitted
+        while growing with ``dense.predict="deformation"``. Default: the
+        ``dense`` preset.
+    deformation : Deformation, optional
+        With ``predict="deformation"``: the deformation of ``sparse`` to start
+        from (fitted here when None). Not used otherwise.
     weights : MLPWeights, optional
-        A classifier already in memory (default: loaded from ``config.model_path``,
-        the shipped model when that is None).
+        A classifier already in memory (default: loaded from
+        ``config.dense.model_path``, the shipped model when that is None).
     progress : callable(stage, fraction), optional
         Called with stage ``"dense"`` between batches.
     cancel : CancelToken or callable, optional
@@ -209,15 +193,16 @@ def densify(
     TooFewMatchesError
         Fewer sparse matches than ``k``.
     ConfigError
-        The model is missing or was trained with another ``k``.
+        The model is missing, damaged or was trained with another ``k``.
     Cancelled
     """
     t_start = time.perf_counter()
-    cfg = config or DenseConfig()
+    reg = config or preset("dense")
+    cfg = reg.dense
     check_cancel(cancel)
     report(progress, STAGE, 0.0)
     if weights is None:
-        weights = load_weights(cfg.resolved_model_path)
+        weights = load_weights(cfg.model_path)
     c0, trim = _model_settings(weights, cfg)
     before_mask = np.asarray(before_mask, bool)
     after_mask = np.asarray(after_mask, bool)
@@ -225,10 +210,8 @@ def densify(
         raise TooFewMatchesError(
             f"the dense stage needs at least k={cfg.k} sparse matches, got {len(sparse)}"
         )
-    if deformation is None or not isinstance(deformation, ARAPDeformation):
-        deformation = refit_deformation(
-            deformation, sparse.before_xy, sparse.after_xy, before_mask,
-            iterations=cfg.arap_iterations, tol=cfg.arap_tol, cancel=cancel)
+    if cfg.predict == "deformation" and deformation is None:
+        deformation = fit_deformation(sparse, before_mask, reg, cancel=cancel)
     timings = {"descriptors": 0.0, "search": 0.0, "classify": 0.0, "refit": 0.0,
                "seeds": 0.0, "post_filter": 0.0}
 
@@ -238,8 +221,7 @@ def densify(
     if len(pts) > cfg.max_points:
         step = int(np.ceil(cfg.grid_step * np.sqrt(len(pts) / cfg.max_points)))
         pts = dense_grid(before_mask, step, exclude=covered)
-    empty = DenseResult(Matches(np.empty((0, 2)), np.empty((0, 2)), origin="dense"), 0, 0,
-                        len(pts), deformation, [], covered, timings)
+    empty = DenseResult(Matches.empty("dense"), 0, 0, len(pts), [], covered, timings)
     if len(pts) == 0:
         timings["total"] = time.perf_counter() - t_start
         report(progress, STAGE, 1.0)
@@ -332,9 +314,9 @@ def densify(
                 if (cfg.predict == "deformation" and cfg.refit_every
                         and counters["since_refit"] >= cfg.refit_every):
                     t4 = time.perf_counter()
-                    deformation = refit_deformation(deformation, st.inl_b, st.inl_a, before_mask,
-                                                    iterations=cfg.arap_iterations,
-                                                    tol=cfg.arap_tol, cancel=cancel)
+                    deformation = fit_deformation(
+                        Matches(st.inl_b, st.inl_a), before_mask, reg, warm_start=deformation,
+                        iterations=cfg.arap_iterations, tol=cfg.arap_tol, cancel=cancel)
                     timings["refit"] += time.perf_counter() - t4
                     counters["since_refit"] = 0
                     refit = True
@@ -390,19 +372,10 @@ def densify(
         t4 = time.perf_counter()
         counters["dropped"] += st.prune(cfg, cancel)
         timings["post_filter"] += time.perf_counter() - t4
-    if st.n_added:
-        t4 = time.perf_counter()
-        deformation = refit_deformation(deformation, st.inl_b, st.inl_a, before_mask,
-                                        iterations=cfg.arap_iterations, tol=cfg.arap_tol,
-                                        cancel=cancel)
-        timings["refit"] += time.perf_counter() - t4
-        added = Matches(st.inl_b[st.n_sparse:], st.inl_a[st.n_sparse:], st.prob, origin="dense")
-    else:
-        added = empty.matches
+    added = Matches(st.inl_b[st.n_sparse:], st.inl_a[st.n_sparse:], st.prob, origin="dense")
     timings["total"] = time.perf_counter() - t_start
     report(progress, STAGE, 1.0)
-    return DenseResult(added, counters["classified"], len(added), n_pts, deformation, steps,
-                       covered, timings,
+    return DenseResult(added, counters["classified"], len(added), n_pts, steps, covered, timings,
                        st.inputs if st.inputs is not None else np.empty((0, cfg.k + 1), np.float32),
                        counters["dropped"], seed_log)
 

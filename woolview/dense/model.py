@@ -1,73 +1,36 @@
 """The inlier/outlier classifier of the dense correspondences (thesis section 4.4).
 
-A small MLP, ``k + 1 -> 64 -> 64 -> 2``, on the input of
-:func:`woolview.dense.features.input_vector`; its inputs are standardised by
-stored means and deviations (buffers of the module, saved with the weights).
-Files hold ``{"state_dict": ..., "meta": {...}}`` written by :func:`save_model`
-and read back with ``torch.load(path, weights_only=True)``; the metadata
-records what the inputs mean (``k``, descriptor cell size, residual scale) so
-inference builds exactly the training features.
+A small MLP, ``k + 1 -> 64 -> 64 -> 2`` with ReLU, on the input of
+:func:`woolview.dense.features.input_vector`, its inputs standardised by stored
+means and deviations. Inference is plain numpy: a model file is a ``.npz``
+(``format``, ``meta`` as JSON text, ``mean``, ``std``, ``w0, b0, w1, b1, ...``)
+read with ``allow_pickle=False``, so running the dense stage needs no torch and
+loads no code from the file. Training (:mod:`woolview.training`) writes it.
+
+The classifier shipped with woolview lives inside the installed package
+(``woolview.resources``) and is found with :mod:`importlib.resources`.
 """
 
 from __future__ import annotations
 
+import io
 import json
 from dataclasses import dataclass, field
 from functools import lru_cache
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-from torch import nn
 
+from ..core.atomic import atomic_write_bytes
 from ..core.errors import ConfigError
 
-__all__ = ["DenseMLP", "MLPWeights", "load_model", "load_weights", "save_model", "weights_of"]
+__all__ = ["FORMAT", "MLPWeights", "load_weights", "save_weights", "shipped_weights_path"]
 
-FORMAT = "woolview-dense-mlp/1"
-
-
-class DenseMLP(nn.Module):
-    """``n_inputs -> hidden... -> 2`` with ReLU; input standardisation built in.
-
-    Parameters
-    ----------
-    n_inputs : int
-        ``k + 1``.
-    hidden : sequence of int
-        Widths of the hidden layers.
-    """
-
-    def __init__(self, n_inputs: int, hidden: tuple[int, ...] = (64, 64)) -> None:
-        super().__init__()
-        self.n_inputs = int(n_inputs)
-        self.hidden = tuple(int(h) for h in hidden)
-        self.register_buffer("mean", torch.zeros(self.n_inputs))
-        self.register_buffer("std", torch.ones(self.n_inputs))
-        layers: list[nn.Module] = []
-        width = self.n_inputs
-        for h in self.hidden:
-            layers += [nn.Linear(width, h), nn.ReLU()]
-            width = h
-        layers.append(nn.Linear(width, 2))
-        self.net = nn.Sequential(*layers)
-
-    def set_normalisation(self, x: np.ndarray) -> None:
-        """Store the mean and deviation of training inputs ``x`` (N, n_inputs)."""
-        x = np.asarray(x, np.float64)
-        self.mean.copy_(torch.as_tensor(x.mean(0), dtype=torch.float32))
-        self.std.copy_(torch.as_tensor(np.maximum(x.std(0), 1e-6), dtype=torch.float32))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Class logits ``(N, 2)``: column 0 outlier, column 1 inlier."""
-        return self.net((x - self.mean) / self.std)
-
-    @torch.no_grad()
-    def predict_proba(self, x: np.ndarray) -> np.ndarray:
-        """Inlier probability of each row of ``x``."""
-        t = torch.as_tensor(np.asarray(x, np.float32))
-        return torch.softmax(self(t), dim=1)[:, 1].numpy().astype(np.float64)
+FORMAT = "woolview-dense-mlp/2"
+SHIPPED = "dense_mlp.npz"
+"""File name of the shipped classifier in the ``woolview.resources`` package."""
 
 
 @dataclass
@@ -77,10 +40,11 @@ class MLPWeights:
     Attributes
     ----------
     layers : list of (W, b)
-        ``W`` is ``(out, in)``, as in :class:`torch.nn.Linear`.
-    mean, std : (n_inputs,)
+        ``W`` is ``(out, in)`` float32, as in :class:`torch.nn.Linear`.
+    mean, std : (n_inputs,) float32
     meta : dict
-        The metadata saved with the model.
+        What the inputs mean (``k``, ``bin_size``, ``residual_scale``, ``trim``)
+        and how the model was trained.
     """
 
     layers: list[tuple[np.ndarray, np.ndarray]]
@@ -93,7 +57,7 @@ class MLPWeights:
         return len(self.mean)
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:
-        """Inlier probability of each row of ``x`` (N, n_inputs); same as the torch model."""
+        """Inlier probability of each row of ``x`` (N, n_inputs)."""
         h = (np.asarray(x, np.float32).reshape(-1, self.n_inputs) - self.mean) / self.std
         for i, (w, b) in enumerate(self.layers):
             h = h @ w.T + b
@@ -103,67 +67,90 @@ class MLPWeights:
         return 1.0 / (1.0 + np.exp(-np.clip(z.astype(np.float64), -60, 60)))
 
 
-def _jsonable(meta: dict[str, Any]) -> dict[str, Any]:
-    # weights_only loading accepts str/int/float/bool/None and lists/dicts of them
-    return json.loads(json.dumps(meta))
-
-
-def save_model(model: DenseMLP, path: str | Path, meta: dict[str, Any] | None = None) -> Path:
-    """Write ``{"format", "state_dict", "meta"}`` to ``path`` (a ``.pt`` file).
-
-    ``meta`` must be JSON-like; ``n_inputs`` and ``hidden`` are added.
-    """
+def save_weights(path: str | Path, weights: MLPWeights) -> Path:
+    """Write ``weights`` to ``path`` (``.npz``) atomically."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    info = dict(meta or {})
-    info.update(n_inputs=model.n_inputs, hidden=list(model.hidden))
-    state = {k: v.detach().clone().contiguous() for k, v in model.state_dict().items()}
-    torch.save({"format": FORMAT, "state_dict": state, "meta": _jsonable(info)}, path)
+    arrays: dict[str, np.ndarray] = {
+        "format": np.array(FORMAT),
+        "meta": np.array(json.dumps(weights.meta, sort_keys=True)),
+        "mean": np.asarray(weights.mean, np.float32),
+        "std": np.asarray(weights.std, np.float32),
+    }
+    for i, (w, b) in enumerate(weights.layers):
+        arrays[f"w{i}"] = np.asarray(w, np.float32)
+        arrays[f"b{i}"] = np.asarray(b, np.float32)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 
-def load_model(path: str | Path) -> tuple[DenseMLP, dict[str, Any]]:
-    """Read a model written by :func:`save_model` (``weights_only=True``).
+def _read(path: Path) -> MLPWeights:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            files = set(data.files)
+            if "format" not in files or str(data["format"]) != FORMAT:
+                raise ConfigError(f"{path} is not a woolview dense model ({FORMAT})")
+            meta = json.loads(str(data["meta"]))
+            n = sum(1 for f in files if f.startswith("w") and f[1:].isdigit())
+            layers = [(data[f"w{i}"].astype(np.float32), data[f"b{i}"].astype(np.float32))
+                      for i in range(n)]
+            mean = data["mean"].astype(np.float32)
+            std = data["std"].astype(np.float32)
+    except ConfigError:
+        raise
+    except Exception as exc:  # a corrupt or foreign file: zip, key or JSON errors
+        raise ConfigError(f"cannot read dense model {path}: {exc}") from None
+    if not isinstance(meta, dict):
+        raise ConfigError(f"dense model {path}: its metadata is not a JSON object")
+    _check_shapes(path, layers, mean, std)
+    return MLPWeights(layers, mean, std, meta)
+
+
+def _check_shapes(path: Path, layers: list[tuple[np.ndarray, np.ndarray]], mean: np.ndarray,
+                  std: np.ndarray) -> None:
+    width = len(mean)
+    if not layers or std.shape != mean.shape or mean.ndim != 1:
+        raise ConfigError(f"dense model {path} is damaged (no layers or bad normalisation)")
+    for w, b in layers:
+        if w.ndim != 2 or w.shape[1] != width or b.shape != (w.shape[0],):
+            raise ConfigError(f"dense model {path} is damaged (layer shapes do not chain)")
+        width = w.shape[0]
+    if width != 2:
+        raise ConfigError(f"dense model {path} does not end in two classes")
+    if not all(np.isfinite(w).all() and np.isfinite(b).all() for w, b in layers) or not (
+            np.isfinite(mean).all() and np.isfinite(std).all() and (std > 0).all()):
+        raise ConfigError(f"dense model {path} holds non-finite weights")
+
+
+@lru_cache(maxsize=4)
+def _cached(path: str, mtime_ns: int, size: int) -> MLPWeights:
+    return _read(Path(path))
+
+
+def shipped_weights_path() -> Path:
+    """Where the shipped classifier lies in the installed package."""
+    ref = resources.files("woolview.resources").joinpath(SHIPPED)
+    with resources.as_file(ref) as p:
+        return Path(p)
+
+
+def load_weights(path: str | Path | None = None) -> MLPWeights:
+    """A classifier from a ``.npz`` model file (the shipped one when ``path`` is None).
+
+    Cached per file, modification time and size.
 
     Raises
     ------
     ConfigError
-        The file is missing or is not a dense-stage model.
+        The file is missing, damaged or not a woolview dense model.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"dense model not found: {path}")
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # a corrupt or foreign file
-        raise ConfigError(f"cannot read dense model {path}: {exc}") from None
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-        raise ConfigError(f"{path} is not a woolview dense model ({FORMAT})")
-    meta = dict(blob["meta"])
-    model = DenseMLP(int(meta["n_inputs"]), tuple(meta["hidden"]))
-    model.load_state_dict(blob["state_dict"])
-    model.eval()
-    return model, meta
-
-
-def weights_of(model: DenseMLP, meta: dict[str, Any] | None = None) -> MLPWeights:
-    """The numpy form of ``model``."""
-    lin = [m for m in model.net if isinstance(m, nn.Linear)]
-    layers = [(m.weight.detach().numpy().astype(np.float32).copy(),
-               m.bias.detach().numpy().astype(np.float32).copy()) for m in lin]
-    return MLPWeights(layers, model.mean.numpy().astype(np.float32).copy(),
-                      model.std.numpy().astype(np.float32).copy(), dict(meta or {}))
-
-
-@lru_cache(maxsize=4)
-def _cached(path: str, mtime_ns: int) -> MLPWeights:
-    model, meta = load_model(path)
-    return weights_of(model, meta)
-
-
-def load_weights(path: str | Path) -> MLPWeights:
-    """:func:`load_model` as :class:`MLPWeights`, cached per file and modification time."""
-    path = Path(path).resolve()
-    if not path.is_file():
-        raise ConfigError(f"dense model not found: {path}")
-    return _cached(str(path), path.stat().st_mtime_ns)
+    p = shipped_weights_path() if path is None else Path(path)
+    if not p.is_file():
+        where = "the shipped dense model" if path is None else "dense model"
+        raise ConfigError(f"{where} not found: {p}")
+    if p.suffix == ".pt":
+        raise ConfigError(f"{p} is a torch file of an older woolview; dense models are now "
+                          "plain .npz files: train it again with `woolview train-dense`")
+    st = p.resolve().stat()
+    return _cached(str(p.resolve()), st.st_mtime_ns, st.st_size)

@@ -26,10 +26,11 @@ import cv2
 import numpy as np
 from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
 
+from ..core.config import preset
 from ..core.errors import ConfigError, ImageMismatchError, TooFewMatchesError
 from ..core.types import Matches
-from ..deform import fit_arap
 from ..features import to_grey
+from ..fitting import fit_deformation, map_wool
 
 
 @dataclass
@@ -458,8 +459,9 @@ def peer_gms(
 
     Features are detected inside the masks on the grey images, matched by brute-force
     nearest neighbour (Hamming for ORB, L2 for SIFT), filtered by
-    ``cv2.xfeatures2d.matchGMS`` and handed to :func:`woolview.deform.fit_arap`
-    with the before mask, as woolview's own pipeline does with its filtered matches.
+    ``cv2.xfeatures2d.matchGMS`` and fitted by woolview's ARAP deformation
+    (:func:`woolview.fitting.fit_deformation`), as woolview's own pipeline does
+    with its filtered matches.
 
     Parameters
     ----------
@@ -515,9 +517,10 @@ def peer_gms(
     f = np.array([fx, fy])
     # OpenCV keypoint centres sit on pixel centres: x_full = (x_small + 0.5) / s - 0.5
     matches = Matches((pb + 0.5) / f - 0.5, (pa + 0.5) / f - 0.5, dist, "sparse")
-    deformation = fit_arap(matches.before_xy, matches.after_xy, bm, spacing=spacing,
-                           handle_weight=handle_weight)
-    map_x, map_y = deformation.dense_map(gb.shape, bm)
+    config = preset("sparse", deform__mesh_spacing=spacing, deform__handle_weight=handle_weight)
+    deformation = fit_deformation(matches, bm, config)
+    wool = map_wool(deformation, bm, am, config.skirting)
+    map_x, map_y = wool.map_x, wool.map_y
     info = {"detector": detector.lower(), "features_before": n_b, "features_after": n_a,
             "nn_matches": len(nn), "gms_matches": len(good), "scale": scale,
             "with_rotation": with_rotation, "with_scale": with_scale,

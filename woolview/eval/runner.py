@@ -14,6 +14,7 @@ import numpy as np
 from ..core.errors import Cancelled, WoolviewError
 from ..core.progress import CancelArg, check_cancel
 from ..io.dataset import DatasetPair
+from ..markers.truth import load_marker_truth
 from ..segment import edge_distance
 from .markers_error import MarkerErrors, marker_errors, summarise
 from .methods import MaskCache, run_method, validate_spec
@@ -90,16 +91,6 @@ def edge_match_count(matches, after_mask: np.ndarray, within: float = EDGE_PX) -
     return int(near_edge(matches.after_xy, after_mask, within).sum())
 
 
-def load_ground_truth(dp: DatasetPair):
-    """Marker correspondences of a dataset pair (raises if its marker images are missing)."""
-    from ..markers import load_pair_ground_truth
-
-    if dp.before_markers is None or dp.after_markers is None:
-        raise WoolviewError(f"{dp.name}: marker images are missing")
-    folder = (dp.before or dp.before_markers).parent
-    return load_pair_ground_truth(folder, dp.step)
-
-
 def evaluate(
     pairs: list[DatasetPair],
     methods: list[str],
@@ -128,8 +119,8 @@ def evaluate(
     for dp in pairs:
         check_cancel(cancel)
         try:
-            gt = load_ground_truth(dp)
             pair = dp.load()
+            gt = load_marker_truth(dp, clean=(pair.before, pair.after), cancel=cancel)
         except WoolviewError as exc:
             for m in methods:
                 runs.append(PairRun(dp.name, m, False, 0.0, error=f"input: {exc}"))

@@ -22,6 +22,7 @@ from numba import njit
 from scipy.spatial import cKDTree
 
 from ..core.errors import ConfigError, TooFewMatchesError
+from ..core.geometry import best_rotation
 from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
 
 __all__ = ["ArapFilterResult", "arap_filter", "local_rotations", "rigidity_residuals"]
@@ -106,13 +107,8 @@ def local_rotations(
 
 
 def _rotations(a: np.ndarray, b: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    dot = np.where(valid, a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1], 0.0).sum(axis=1)
-    cross = np.where(valid, b[..., 0] * a[..., 1] - b[..., 1] * a[..., 0], 0.0).sum(axis=1)
-    r = np.hypot(dot, cross)
-    ok = r > 0
-    c = np.where(ok, dot / np.where(ok, r, 1.0), 1.0)
-    s = np.where(ok, cross / np.where(ok, r, 1.0), 0.0)
-    return np.stack([np.stack([c, -s], axis=-1), np.stack([s, c], axis=-1)], axis=-2)
+    """Rotations taking the after edges ``b`` onto the before edges ``a``."""
+    return best_rotation(b, a, valid=valid)
 
 
 def rigidity_residuals(

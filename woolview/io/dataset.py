@@ -34,10 +34,12 @@ class DatasetPair:
     after_markers: Path | None = None
     after_stand_in: bool = False
     """The after photo is the next step's before photo (the steps chain)."""
+    name_override: str | None = None
+    """The name of a pair that is not a dataset step (two photos given by path)."""
 
     @property
     def name(self) -> str:
-        return f"{self.fleece}/{self.step}"
+        return self.name_override or f"{self.fleece}/{self.step}"
 
     @property
     def complete(self) -> bool:
@@ -125,6 +127,38 @@ def discover_dataset(root: str | Path, *, include_incomplete: bool = False) -> l
             f"no before/after pairs (SS_00 + SS_02 images) found in {root}"
         )
     return pairs
+
+
+def dataset_pair_for(before: str | Path, after: str | Path, name: str | None = None
+                     ) -> DatasetPair:
+    """The :class:`DatasetPair` of two photos given by path, with their marker photos.
+
+    Where the photos belong to a step of a dataset folder (``SS_00`` with its
+    ``SS_02``, or the next step's ``SS_00`` standing in), that step is returned,
+    marker photos as the dataset names them. Otherwise each photo's marker twin
+    is ``<stem>_markers<suffix>`` beside it, where both exist.
+    """
+    before, after = Path(before), Path(after)
+    if before.parent.is_dir():
+        for dp in find_pairs(before.parent):
+            if _same_file(dp.before, before) and _same_file(dp.after, after):
+                return dp
+    twins = [p.with_name(f"{p.stem}_markers{p.suffix}") for p in (before, after)]
+    have = all(t.is_file() for t in twins)
+    return DatasetPair(
+        fleece=before.parent.name, step=before.stem, before=before, after=after,
+        before_markers=twins[0] if have else None, after_markers=twins[1] if have else None,
+        name_override=name or before.stem,
+    )
+
+
+def _same_file(a: Path | None, b: Path) -> bool:
+    if a is None or not b.exists():
+        return False
+    try:
+        return a.samefile(b)
+    except OSError:
+        return False
 
 
 def find_pair_in_folder(folder: str | Path) -> tuple[Path, Path]:

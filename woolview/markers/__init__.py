@@ -6,9 +6,9 @@ from .match import (
     MarkerCorrespondences,
     draw_markers,
     estimate_rough_transform,
-    load_pair_ground_truth,
     match_markers,
 )
+from .truth import load_marker_truth
 
 __all__ = [
     "COLOURS",
@@ -18,6 +18,6 @@ __all__ = [
     "detect_markers",
     "draw_markers",
     "estimate_rough_transform",
-    "load_pair_ground_truth",
+    "load_marker_truth",
     "match_markers",
 ]

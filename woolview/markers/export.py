@@ -1,7 +1,7 @@
 """Export of marker ground truth in the formats researchers and labelling tools read.
 
 For each dataset pair the markers are detected and matched with
-:func:`~woolview.markers.match.load_pair_ground_truth`, and written as
+:func:`~woolview.markers.truth.load_marker_truth`, and written as
 
 ``markers.csv``
     One row per before marker of every pair: position before and after (empty
@@ -56,7 +56,8 @@ from ..core.progress import ProgressCallback, report
 from ..io.dataset import DatasetPair
 from ..io.images import load_image, save_image
 from .detect import COLOURS, Markers
-from .match import MarkerCorrespondences, draw_markers, load_pair_ground_truth
+from .match import MarkerCorrespondences, draw_markers
+from .truth import load_marker_truth
 
 FORMATS: tuple[str, ...] = ("csv", "json", "labelme", "cvat")
 """Formats :func:`export_markers` can write."""
@@ -206,14 +207,12 @@ def _load_record(pair: DatasetPair) -> _PairRecord:
     step = str(pair.step)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        corr = load_pair_ground_truth(folder, step)
-    # the files load_pair_ground_truth read
-    ss = f"{int(step):02d}" if step.isdigit() else step
+        corr = load_marker_truth(pair)
     images: dict[str, Path | None] = {
         "before": pair.before,
         "after": pair.after,
-        "before_markers": pair.before_markers or folder / f"{ss}_00_markers.png",
-        "after_markers": pair.after_markers or folder / f"{ss}_02_markers.png",
+        "before_markers": pair.before_markers,
+        "after_markers": pair.after_markers,
     }
     size = {k: _image_size(images[k]) for k in ("before_markers", "after_markers")}
     rows, extra = _records(corr)
@@ -712,3 +711,66 @@ def read_cvat(path: str | Path) -> dict[str, Any]:
             "markers": markers,
         })
     return {"version": root.findtext("version"), "labels": labels, "images": images}
+
+
+def export_pair_markers(
+    corr: Any,
+    out_dir: str | Path,
+    *,
+    name: str,
+    before_image: str | Path,
+    after_image: str | Path,
+    before_markers: str | Path | None = None,
+    after_markers: str | Path | None = None,
+    size: tuple[int, int] | None = None,
+    formats: Sequence[str] = ("csv", "json", "labelme", "cvat"),
+) -> dict[str, list[Path]]:
+    """Write one pair's marker correspondences in the formats of
+    :func:`export_markers` (same files and layouts).
+
+    ``export_markers`` detects the markers of dataset pairs itself; this writes
+    a given :class:`~woolview.markers.MarkerCorrespondences` instead, e.g. the
+    markers a user corrected in the app.
+
+    Parameters
+    ----------
+    corr : MarkerCorrespondences
+    name : pair name (``fleece/step`` in dataset exports)
+    before_image, after_image : the registration inputs
+    before_markers, after_markers : the marker photos (default: the inputs)
+    size : (width, height) of the marker photos; read from them when omitted
+    """
+    formats = tuple(dict.fromkeys(str(f).lower() for f in formats))
+    bad = [f for f in formats if f not in FORMATS]
+    if bad:
+        raise ValueError(f"unknown marker export format(s) {bad}; choose from {list(FORMATS)}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    bm = Path(before_markers or before_image)
+    am = Path(after_markers or after_image)
+    images: dict[str, Path | None] = {"before": Path(before_image), "after": Path(after_image),
+                                      "before_markers": bm, "after_markers": am}
+    sizes = {k: size if size is not None else _image_size(images[k])  # type: ignore[arg-type]
+             for k in ("before_markers", "after_markers")}
+    fleece, _, step = name.rpartition("/")
+    rows, extra = _records(corr)
+    rec = _PairRecord(
+        name=name, fleece=fleece or Path(bm).parent.name or "pair", step=step or name,
+        root=bm.parent, images=images, size=sizes, markers=rows, after_only=extra, corr=corr,
+    )
+    files: dict[str, list[Path]] = {k: [] for k in formats}
+    if "csv" in formats:
+        _write_markers_csv(out / CSV_FILE, [rec])
+        _write_after_only_csv(out / AFTER_ONLY_FILE, [rec])
+        files["csv"] += [out / CSV_FILE, out / AFTER_ONLY_FILE]
+    if "json" in formats:
+        atomic_write_json(out / JSON_FILE, _correspondences_json([rec], out))
+        files["json"].append(out / JSON_FILE)
+    if "labelme" in formats:
+        files["labelme"] += _write_labelme(rec, out / LABELME_DIR)
+    if "cvat" in formats:
+        atomic_write_bytes(out / CVAT_FILE, _cvat_xml([rec]))
+        files["cvat"].append(out / CVAT_FILE)
+    return files
+
+

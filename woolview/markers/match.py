@@ -20,16 +20,14 @@ Before markers left unmatched are ``removed``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from ..core.errors import DatasetError, ImageLoadError
-from ..io.images import load_image
-from .detect import COLOURS, Markers, detect_markers
+from ..core.tables import MarkerTable
+from .detect import COLOURS, Markers
 
 TRANSFORMS = ("affine", "similarity", "translation", "none")
 """Rough global transforms :func:`match_markers` can fit."""
@@ -107,6 +105,33 @@ class MarkerCorrespondences:
 
     def __len__(self) -> int:
         return len(self.before_xy)
+
+    def to_table(self) -> MarkerTable:
+        """The markers as an editable :class:`~woolview.core.tables.MarkerTable`."""
+        removed = np.asarray(self.removed, bool)
+        if self.after is not None:
+            after_xy, after_colour = self.after.xy, self.after.colour
+            pair = np.where(removed, -1, self.after_index)
+        else:
+            after_xy = self.after_xy[~removed]
+            after_colour = self.colour[~removed]
+            pair = np.full(len(removed), -1)
+            pair[~removed] = np.arange(int((~removed).sum()))
+        return MarkerTable(self.before_xy, self.colour, after_xy, after_colour, pair)
+
+    @classmethod
+    def from_table(cls, table: MarkerTable) -> "MarkerCorrespondences":
+        """The correspondences of a (hand-edited) marker table, for errors and exports."""
+        removed = table.pair < 0
+        after_xy = np.full((len(table.pair), 2), np.nan)
+        after_xy[~removed] = table.after_xy[table.pair[~removed]]
+        unmatched = np.setdiff1d(np.arange(len(table.after_xy)), table.pair[~removed])
+        return cls(
+            table.before_xy, after_xy, table.before_colour, removed, unmatched,
+            np.arange(len(table.pair)), table.pair.copy(), np.eye(2, 3),
+            Markers(table.before_xy, table.before_colour),
+            Markers(table.after_xy, table.after_colour),
+        )
 
     @property
     def matched(self) -> np.ndarray:
@@ -487,61 +512,6 @@ def match_markers(
         before.xy.copy(), after_xy, before.colour.copy(), removed, unmatched,
         np.arange(n), match, t, before, after,
     )
-
-
-# ---------------------------------------------------------------------------
-# dataset ground truth
-
-
-def load_pair_ground_truth(
-    folder: str | Path,
-    step: int | str,
-    *,
-    max_distance: float = 40.0,
-    rough_transform: str | np.ndarray = "affine",
-) -> MarkerCorrespondences:
-    """Marker correspondences for one skirting step of a dataset fleece folder.
-
-    Reads ``SS_00_markers.png`` (before) and ``SS_02_markers.png`` (after) from
-    ``folder``, detecting markers with ``SS_00.png`` / ``SS_02.png`` as the clean
-    images. Where the clean after image is missing (``fleece01/00_02.png``), the
-    clean before image of the next step stands in for it (the steps chain: it is
-    the same scene; :func:`detect_markers` checks that and falls back to colour
-    alone, with a warning, if it is not); without either, markers are found by
-    colour alone.
-
-    Parameters
-    ----------
-    folder : path
-        A ``fleeceNN`` folder.
-    step : int or str
-        Skirting step ``SS`` (``0`` or ``"00"``).
-
-    Raises
-    ------
-    DatasetError
-        A marker image is missing.
-    """
-    folder = Path(folder)
-    ss = f"{int(step):02d}"
-    paths = {k: folder / f"{ss}_{k}.png" for k in ("00_markers", "02_markers", "00", "02")}
-    for k in ("00_markers", "02_markers"):
-        if not paths[k].is_file():
-            raise DatasetError(f"marker image missing: {paths[k]}")
-    if not paths["02"].is_file():
-        paths["02"] = folder / f"{int(step) + 1:02d}_00.png"
-    images = {}
-    for k, p in paths.items():
-        try:
-            images[k] = load_image(p) if p.is_file() else None
-        except ImageLoadError:
-            if k.endswith("markers"):
-                raise
-            images[k] = None
-    before = detect_markers(images["00_markers"], clean=images["00"])
-    after = detect_markers(images["02_markers"], clean=images["02"])
-    return match_markers(before, after, max_distance=max_distance,
-                         rough_transform=rough_transform)
 
 
 # ---------------------------------------------------------------------------

@@ -1,23 +1,30 @@
-"""Writing a registration to disk: the map contract files plus pictures and a report."""
+"""The output folder of a registration: the map contract files, pictures and a report.
+
+``save_result`` writes what ``woolview register`` promises (see the README):
+``registration.npz`` and ``skirting_line.geojson`` (the contract), the overlay,
+matches, warped-after and removed pictures, and ``report.json``.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..core.atomic import atomic_save_npz, atomic_write_json
-from ..core.types import ImagePair
-from .images import save_image
+from .core.atomic import atomic_save_npz, atomic_write_json
+from .core.types import ImagePair
+from .fitting import RegistrationResult
+from .io.images import save_image
+from .skirting import to_geojson
+from .viz import draw_matches, draw_overlay
 
-if TYPE_CHECKING:
-    from ..pipeline import RegistrationResult
+__all__ = ["CONTRACT_FILES", "load_registration_npz", "save_masks", "save_registration_npz",
+           "save_result"]
 
 CONTRACT_FILES = ("registration.npz", "skirting_line.geojson")
 
 
-def save_registration_npz(path: str | Path, result: "RegistrationResult") -> None:
+def save_registration_npz(path: str | Path, result: RegistrationResult) -> None:
     """``registration.npz``: ``map_x``, ``map_y`` (float32, NaN outside the before
     fleece) and ``removed`` (uint8), plus both fleece masks."""
     atomic_save_npz(
@@ -37,7 +44,7 @@ def load_registration_npz(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def save_result(
-    result: "RegistrationResult",
+    result: RegistrationResult,
     pair: ImagePair,
     out_dir: str | Path,
     *,
@@ -53,9 +60,6 @@ def save_result(
     -------
     dict mapping a short name to the written path.
     """
-    from ..skirting import to_geojson
-    from ..viz import draw_matches, draw_overlay
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {
@@ -92,3 +96,17 @@ def save_result(
         report.update(extra_report)
     atomic_write_json(paths["report"], report)
     return paths
+
+
+def save_masks(out_dir: str | Path, result: RegistrationResult) -> dict[str, Path]:
+    """``removed.png``, ``before_mask.png`` and ``after_mask.png`` (0 / 255)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, mask in (("removed", result.removed), ("before_mask", result.before_mask),
+                       ("after_mask", result.after_mask)):
+        paths[name] = out / f"{name}.png"
+        save_image(paths[name], np.asarray(mask, bool).astype(np.uint8) * 255)
+    return paths
+
+

@@ -28,8 +28,9 @@ from :func:`woolview.dense.features.input_vector` and the descriptors from
 
 from __future__ import annotations
 
-import json
+import io
 import time
+import warnings
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,13 +39,15 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..core.atomic import atomic_write_bytes, atomic_write_json
 from ..core.errors import DatasetError, WoolviewError
 from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
 from ..core.types import Matches
-from .candidates import _distances, _valid
-from .descriptors import DescriptorField, describe, descriptor_field
-from .features import RESIDUAL_SCALE, input_vector
-from .model import DenseMLP, save_model
+from ..dense.candidates import _distances, _valid
+from ..dense.descriptors import DescriptorField, describe, descriptor_field
+from ..dense.features import RESIDUAL_SCALE, input_vector
+from ..dense.model import save_weights
+from .mlp import DenseMLP, weights_of
 
 __all__ = [
     "KIND_INLIER",
@@ -115,11 +118,11 @@ def training_pair(dp, *, config: Any = "sparse", cancel: CancelArg = None) -> Tr
     config : RegistrationConfig or preset name
         The sparse stage whose inliers become the training points.
     """
-    from ..eval.runner import load_ground_truth
+    from ..markers.truth import load_marker_truth
     from ..pipeline import register
 
-    gt = load_ground_truth(dp)
     pair = dp.load()
+    gt = load_marker_truth(dp, clean=(pair.before, pair.after), cancel=cancel)
     r = register(pair, config, cancel=cancel)
     kept = ~np.asarray(gt.removed, bool)
     return TrainingPair(
@@ -302,6 +305,7 @@ def build_training_set(
     hard_fraction: float = 0.5,
     hard_radius: tuple[float, float] = DEFAULT_HARD_RADIUS,
     return_kinds: bool = False,
+    skipped: list[dict[str, str]] | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelArg = None,
 ) -> tuple[np.ndarray, ...]:
@@ -317,6 +321,9 @@ def build_training_set(
         own stream, so the result does not depend on the order of ``pairs``).
     return_kinds : bool
         Also return the kind of every sample.
+    skipped : list, optional
+        Receives ``{"pair", "reason"}`` for every pair that gave no samples
+        (no marker images, or its registration or ground truth failed).
     Other parameters: see :func:`training_samples`.
 
     Returns
@@ -333,10 +340,15 @@ def build_training_set(
         report(progress, "training-set", i / max(len(pairs), 1))
         if not isinstance(p, TrainingPair):
             if getattr(p, "before_markers", None) is None or getattr(p, "after_markers", None) is None:
+                if skipped is not None:
+                    skipped.append({"pair": p.name, "reason": "no marker images"})
                 continue
             try:
                 p = training_pair(p, cancel=cancel)
-            except WoolviewError:
+            except WoolviewError as exc:
+                warnings.warn(f"{p.name}: no training samples ({exc})", stacklevel=2)
+                if skipped is not None:
+                    skipped.append({"pair": p.name, "reason": str(exc)})
                 continue
         rng = np.random.default_rng([int(seed), zlib.crc32(p.name.encode("utf-8"))])
         X, y, kind = training_samples(
@@ -418,9 +430,9 @@ def roc_curve_plot(y_true: np.ndarray, scores: np.ndarray, path: str | Path, *,
     ax.set_title(title)
     ax.legend(loc="lower right")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=110, format="png")
+    atomic_write_bytes(path, buf.getvalue())
     return auc
 
 
@@ -604,6 +616,7 @@ def train_dense_model(
     displacement: tuple[float, float] = DEFAULT_DISPLACEMENT,
     hard_fraction: float = 0.5,
     hard_radius: tuple[float, float] = DEFAULT_HARD_RADIUS,
+    leave_one_out: bool = False,
     command: str | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelArg = None,
@@ -613,10 +626,14 @@ def train_dense_model(
     1. :func:`build_training_set` on every pair with marker images;
     2. a run holding out ``val_fleeces`` (default: the last fifth of the
        fleeces) gives the held-out AUC and the ROC curve;
-    3. the final model is trained on all fleeces and saved to ``out_path``.
+    3. with ``leave_one_out``, one model per fleece trained on all the others
+       (``<stem>_without_<fleece>.npz``), so that each fleece can be scored by
+       a classifier that never saw it (``woolview eval --held-out-models``);
+    4. the final model is trained on all fleeces and saved to ``out_path``.
 
-    Writes ``out_path`` (the model), ``<stem>.json`` (metrics and training
-    metadata) and ``<stem>_roc.png`` (ROC of the held-out run) next to it.
+    Writes ``out_path`` (the model, ``.npz``), ``<stem>.json`` (metrics and
+    training metadata) and ``<stem>_roc.png`` (ROC of the held-out run) next to
+    it; every file is written atomically.
 
     Returns
     -------
@@ -627,7 +644,11 @@ def train_dense_model(
 
     t0 = time.perf_counter()
     out_path = Path(out_path)
+    if out_path.suffix != ".npz":
+        raise WoolviewError(f"dense model files end in .npz, not {out_path.suffix or 'nothing'}: "
+                            f"{out_path}")
     pairs = discover_dataset(dataset_root)
+    skipped: list[dict[str, str]] = []
     def sub(stage: str) -> ProgressCallback | None:
         if progress is None:
             return None
@@ -637,7 +658,7 @@ def train_dense_model(
         pairs, k=k, seed=seed, bin_size=bin_size, residual_scale=residual_scale,
         max_points=max_points, noisy_fraction=noisy_fraction, displacement=displacement,
         hard_fraction=hard_fraction, hard_radius=hard_radius, return_kinds=True,
-        progress=sub("training-set"),
+        skipped=skipped, progress=sub("training-set"),
         cancel=cancel,
     )
     t_data = time.perf_counter() - t0
@@ -655,18 +676,29 @@ def train_dense_model(
         for name, kd in (("inlier", KIND_INLIER), ("noisy_inlier", KIND_NOISY),
                          ("outlier", KIND_OUTLIER))
     }
-    final, fhist = train_mlp(X, y, groups, val_fleeces=[],
-                             progress=sub("train-final"),
-                             **common)
     meta = {
         "k": k, "bin_size": bin_size, "residual_scale": residual_scale,
         "features": "e_sift + residual / (residual + distance + residual_scale), nearest first",
-        "trim": 1,
-        "trained_on": sorted(set(groups.tolist())), "n_samples": int(len(y)),
+        "trim": 1, "n_samples": int(len(y)),
         "seed": seed, "epochs": epochs, "lr": lr, "batch": batch,
         "heldout_fleeces": hist["val_fleeces"], "heldout_auc": auc,
     }
-    save_model(final, out_path, meta)
+    fleeces = sorted(set(groups.tolist()))
+    held_out_models: dict[str, Any] = {}
+    if leave_one_out:
+        for g in fleeces:
+            check_cancel(cancel)
+            model, h = train_mlp(X, y, groups, val_fleeces=[g], progress=sub(f"without-{g}"),
+                                 **common)
+            path = held_out_model_path(out_path, g)
+            save_weights(path, weights_of(model, {**meta, "trained_on": h["train_fleeces"],
+                                                  "heldout_fleeces": [g],
+                                                  "heldout_auc": h["val_auc"]}))
+            held_out_models[g] = {"model": path.name, "auc": h["val_auc"]}
+    final, fhist = train_mlp(X, y, groups, val_fleeces=[],
+                             progress=sub("train-final"),
+                             **common)
+    save_weights(out_path, weights_of(final, {**meta, "trained_on": fleeces}))
     metrics: dict[str, Any] = {
         "model": out_path.name,
         "command": command,
@@ -703,6 +735,16 @@ def train_dense_model(
                     "train_final": round(fhist["seconds"], 2),
                     "total": round(time.perf_counter() - t0, 2)},
     }
-    json_path = out_path.with_suffix(".json")
-    json_path.write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    if held_out_models:
+        aucs = [m["auc"] for m in held_out_models.values()]
+        metrics["leave_one_fleece_out"] = {**held_out_models, "mean_auc": float(np.mean(aucs))}
+    if skipped:
+        metrics["skipped_pairs"] = skipped
+    atomic_write_json(out_path.with_suffix(".json"), metrics)
     return metrics
+
+
+def held_out_model_path(out_path: str | Path, fleece: str) -> Path:
+    """The model trained without ``fleece`` beside ``out_path`` (``<stem>_without_<fleece>.npz``)."""
+    out_path = Path(out_path)
+    return out_path.with_name(f"{out_path.stem}_without_{fleece}.npz")
