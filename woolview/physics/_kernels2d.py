@@ -22,6 +22,7 @@ class GridInfo:
     nx: int
     ny: int
     wall: int
+    ground_slack: float
     scale_m: float
     scale_p: float
     scale_w: float
@@ -217,7 +218,7 @@ def grid_update(
         if wp.length(xn - c) < g_radius[g]:
             vel = _gripper_velocity(g, t, g_vel, g_start, g_dur)
     if ground_on != 0:
-        if wp.dot(ground_n, xn) - ground_offset <= 0.0:
+        if wp.dot(ground_n, xn) - ground_offset <= -grid.ground_slack * grid.dx:
             vn = wp.dot(vel, ground_n)
             if vn < 0.0:
                 vt = vel - vn * ground_n
@@ -254,6 +255,9 @@ def g2p(
     grid: GridInfo,
     gv: wp.array2d(dtype=wp.vec2),
     gd: wp.array2d(dtype=float),
+    ground_n: wp.vec2,
+    ground_offset: float,
+    ground_on: int,
     flag: wp.array(dtype=wp.int32),
 ):
     p = wp.tid()
@@ -281,6 +285,15 @@ def g2p(
     if h >= 0:
         new_v = _gripper_velocity(h, float(step[0]) * k.dt, g_vel, g_start, g_dur)
     xn = x[p] + k.dt * new_v
+    if ground_on != 0:
+        # the grid stops wool a fraction of a cell early or late; no particle may
+        # end up inside the ground itself
+        below = wp.dot(ground_n, xn) - ground_offset
+        if below < 0.0:
+            xn = xn - below * ground_n
+            vn = wp.dot(new_v, ground_n)
+            if vn < 0.0:
+                new_v = new_v - vn * ground_n
     if not (wp.isfinite(xn[0]) and wp.isfinite(xn[1])):
         wp.atomic_max(flag, 0, 1)
         xn = x[p]

@@ -90,8 +90,9 @@ class MaterialParams(_Params):
         description="residual stiffness k of fully damaged wool: g(d) = (1-d)^2 (1-k) + k",
     )
     viscosity: float = Field(
-        0.0, ge=0.0, le=1.0e5,
-        description="Kelvin-Voigt viscosity of the mat (internal friction), Pa*s",
+        1.0, ge=0.0, le=1.0e5,
+        description="Kelvin-Voigt viscosity of the mat (internal friction: a pulled "
+        "fleece does not ring), Pa*s",
     )
     damping: float = Field(
         0.0, ge=0.0, le=1.0e3,

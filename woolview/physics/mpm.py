@@ -34,6 +34,10 @@ from ..core.errors import ConfigError, WoolviewError
 from .material import MaterialParams
 
 _FIXED = float(2**32)
+GROUND_SLACK = 0.5
+"""Grid nodes deeper than this many cells below a ground plane are held by it.
+Holding the nodes on the plane itself would stop the wool a cell above it; the
+particles themselves are kept out of the ground in the grid-to-particle pass."""
 
 
 class SimulationError(WoolviewError):
@@ -273,7 +277,7 @@ class MPMSolver:
         self.held_wp = wp.array(self.held, dtype=wp.int32, device=dev)
         self.step_wp = wp.zeros(1, dtype=wp.int32, device=dev)
         self.flag = wp.zeros(1, dtype=wp.int32, device=dev)
-        self.gsum = wp.zeros((*self.shape, 5), dtype=wp.int64, device=dev)
+        self.gsum = wp.zeros((*self.shape, dim + 3), dtype=wp.int64, device=dev)
         self.gv = wp.zeros(self.shape, dtype=vec_t, device=dev)
         self.gd = wp.zeros(self.shape, dtype=float, device=dev)
         g = self.grippers
@@ -321,6 +325,7 @@ class MPMSolver:
         if dim == 3:
             gi.nz = self.shape[2]
         gi.wall = 2
+        gi.ground_slack = GROUND_SLACK
         gi.scale_m = _FIXED / m_ref
         gi.scale_p = _FIXED / m_ref  # momentum resolution: m_ref * 1 m/s / 2^32
         gi.scale_w = _FIXED
@@ -358,7 +363,8 @@ class MPMSolver:
             self.gv, self.gd])
         wp.launch(K.g2p, dim=n, device=self.device, inputs=[
             self.x, self.v, self.C, self.F, self.lap, self.held_wp, self.step_wp, self.g_vel,
-            self.g_start, self.g_dur, self._k, self._gi, self.gv, self.gd, self.flag])
+            self.g_start, self.g_dur, self._k, self._gi, self.gv, self.gd, gn, goff, gon,
+            self.flag])
         wp.launch(K.advance_step, dim=1, device=self.device, inputs=[self.step_wp])
 
     def prepare(self, count: int | None = None) -> None:
