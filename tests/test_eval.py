@@ -4,9 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from woolview.core.errors import ConfigError
+from woolview.core.errors import Cancelled, ConfigError
+from woolview.core.progress import CancelToken
 from woolview.eval.markers_error import marker_errors, precision_recall, summarise
-from woolview.eval.methods import parse_spec, run_method, validate_spec
+from woolview.eval.methods import parse_spec, validate_spec
 from woolview.eval.runner import evaluate, results_csv, summary_markdown
 from woolview.io import discover_dataset, save_image
 from woolview.synthetic import make_sample_pair
@@ -35,6 +36,24 @@ def test_marker_errors_against_a_known_map():
     s = summarise([me])
     assert s["moved_n"] == 1 and s["moved_median_px"] == pytest.approx(25.0, abs=1e-3)
     assert s["median_mm"] == pytest.approx(0.54 * s["median_px"])
+
+
+def test_markers_at_the_fleece_border_are_scored_and_outside_counted():
+    """A marker whose bilinear neighbourhood crosses the map's NaN border is scored from
+    its finite neighbours; one outside the map is unscored and counted, not dropped."""
+    h, w = 60, 80
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    inside = xx < 40
+    map_x = np.where(inside, xx + 3.0, np.nan).astype(np.float32)
+    map_y = np.where(inside, yy, np.nan).astype(np.float32)
+    b = np.array([[10.0, 10.0], [39.4, 20.0], [39.6, 30.0], [60.0, 30.0]])
+    a = b + [3.0, 0.0]
+    me = marker_errors(map_x, map_y, np.zeros((h, w), bool), _GT(b, a, np.zeros(4, bool)))
+    # 39.4 is scored (60 % of its weight on the fleece); 39.6 and 60 lie outside
+    np.testing.assert_allclose(me.error[:2], [0.0, 0.4], atol=1e-4)  # the edge pixel's value
+    assert np.isnan(me.error[2:]).all()
+    s = summarise([me])
+    assert s["n"] == 2 and s["undefined"] == 2
 
 
 def test_precision_recall_undefined_cases():
@@ -74,10 +93,10 @@ def test_evaluation_end_to_end(synthetic_dataset, monkeypatch):
 
     real = runner.run_method
 
-    def flaky(spec, pair, masks=None, cancel=None):
+    def flaky(spec, pair, masks=None, cancel=None, **kw):
         if spec == "sparse:deform.method=tps" and pair.name == "fleece01/00":
             raise RuntimeError("boom")
-        return real(spec, pair, masks, cancel)
+        return real(spec, pair, masks, cancel, **kw)
 
     monkeypatch.setattr(runner, "run_method", flaky)
     seen = []
@@ -98,6 +117,48 @@ def test_evaluation_end_to_end(synthetic_dataset, monkeypatch):
     assert len(rows) == 8 and {r["method"] for r in rows} >= {"identity", "sparse"}
     md = summary_markdown(ev)
     assert "| sparse |" in md and "Failures" in md and "boom" in md
+
+
+def test_cancel_stops_the_whole_evaluation(synthetic_dataset, monkeypatch):
+    """A cancel is no failing pair: the run stops instead of recording it and going on."""
+    import woolview.eval.runner as runner
+
+    real = runner.run_method
+    token = CancelToken()
+    calls = []
+
+    def cancel_during_first(spec, pair, masks=None, cancel=None, **kw):
+        calls.append(pair.name)
+        token.cancel()
+        return real(spec, pair, masks, cancel, **kw)
+
+    monkeypatch.setattr(runner, "run_method", cancel_during_first)
+    with pytest.raises(Cancelled):
+        evaluate(discover_dataset(synthetic_dataset), ["sparse", "rigid"], cancel=token)
+    assert calls == ["fleece00/00"]
+
+
+def test_held_out_models_score_each_fleece_with_its_own(synthetic_dataset, tmp_path,
+                                                        monkeypatch):
+    import woolview.eval.runner as runner
+    from woolview.core.errors import WoolviewError
+    from woolview.dense import held_out_model_path
+
+    pairs = discover_dataset(synthetic_dataset)
+    base = tmp_path / "dense_mlp.npz"
+    with pytest.raises(WoolviewError, match="held-out dense model"):
+        evaluate(pairs, ["dense"], held_out_models=base)
+    for dp in pairs:
+        held_out_model_path(base, dp.fleece).write_bytes(b"x")
+    used = {}
+
+    def record(spec, pair, masks=None, cancel=None, dense_model=None):
+        used[pair.name] = dense_model
+        raise RuntimeError("not run")
+
+    monkeypatch.setattr(runner, "run_method", record)
+    evaluate(pairs, ["dense"], held_out_models=base)
+    assert used == {dp.name: tmp_path / f"dense_mlp_without_{dp.fleece}.npz" for dp in pairs}
 
 
 def test_report_and_cli(synthetic_dataset, tmp_path):
@@ -211,9 +272,19 @@ def test_added_matches_figure(tmp_path):
     mask = np.zeros((60, 120), bool)
     mask[5:55, 5:115] = True
     p = added_matches_figure(img, img, run, tmp_path / "f.png", after_mask=mask)
+    from woolview.eval.plots import ORIGIN_COLOURS
     from woolview.io import load_image
 
-    assert load_image(p).shape[2] == 3
+    out = load_image(p).astype(int)
+
+    def near(colour: str) -> int:
+        rgb = np.array([int(colour[i:i + 2], 16) for i in (1, 3, 5)])
+        return int((np.abs(out - rgb).max(axis=2) < 40).sum())
+
+    # the dots are drawn in their origin's colour (the grey photo has neither), and the
+    # legend swatches too: green for sparse, blue for dense, nothing for unused origins
+    assert near(ORIGIN_COLOURS["sparse"]) > 0 and near(ORIGIN_COLOURS["dense"]) > 0
+    assert near(ORIGIN_COLOURS["manual"]) == 0
     with pytest.raises(ValueError, match="no correspondences"):
         added_matches_figure(img, img, _fake_run("a/00", "rigid", [1], [False]), tmp_path / "g.png")
 

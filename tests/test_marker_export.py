@@ -257,8 +257,7 @@ def test_real_pair_export(tmp_path):
     if not DATASET.is_dir():
         pytest.skip("../shared/fleece_dataset is not present")
     pairs = [p for p in discover_dataset(DATASET) if p.name == "fleece00/00"]
-    if not pairs:
-        pytest.skip("fleece00/00 is not in the dataset")
+    assert pairs, "the shared dataset is present but fleece00/00 was not discovered"
     s = export_markers(pairs, tmp_path)
     assert s["n_exported"] == 1 and s["n_failed"] == 0
     assert s["n_markers"] > 10 and s["n_matched"] > 10
@@ -278,3 +277,15 @@ def test_real_pair_export(tmp_path):
         [s["n_markers"], s["n_matched"] + s["n_after_only"]]
     (overlay,) = s["files"]["overlays"]
     assert load_image(overlay).shape[1] <= 1600
+
+
+def test_cancel_stops_the_export(exported, tmp_path):
+    """A cancel is not a failed pair: it stops the export and writes no tables."""
+    from woolview.core.errors import Cancelled
+    from woolview.core.progress import CancelToken
+
+    token = CancelToken()
+    token.cancel()
+    with pytest.raises(Cancelled):
+        export_markers(discover_dataset(exported["data"]), tmp_path / "x", cancel=token)
+    assert not (tmp_path / "x" / "markers.csv").exists()

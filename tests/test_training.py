@@ -146,3 +146,17 @@ def test_trained_module_round_trips_through_a_model_file(tmp_path):
     np.testing.assert_allclose(w.predict_proba(x), model.predict_proba(x), rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(module_of(w).predict_proba(x), model.predict_proba(x), rtol=1e-5,
                                atol=1e-7)
+
+
+def test_cancel_inside_a_pair_stops_the_training_set(monkeypatch):
+    """A cancel while a pair registers stops the whole build instead of skipping the pair."""
+    import woolview.training.dense as td
+    from woolview.io.dataset import DatasetPair
+
+    def cancelled(dp, **kw):
+        raise Cancelled("run cancelled")
+
+    monkeypatch.setattr(td, "training_pair", cancelled)
+    pair = DatasetPair("fleeceA", "00", None, None, before_markers="b.png", after_markers="a.png")
+    with pytest.raises(Cancelled):
+        build_training_set([pair, pair])

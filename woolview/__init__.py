@@ -16,7 +16,8 @@ __version__ = "0.1.0"
 
 _LAZY = {
     "register": "woolview.pipeline",
-    "RegistrationResult": "woolview.pipeline",
+    "fit": "woolview.fitting",
+    "RegistrationResult": "woolview.fitting",
     "load_pair": "woolview.io.images",
     "preset": "woolview.core.config",
     "RegistrationConfig": "woolview.core.config",

@@ -92,7 +92,7 @@ def export_dataset(
         with_markers = [p for p in found if p.before_markers and p.after_markers]
         if with_markers:
             summary = export_markers(with_markers, out / "markers", formats=marker_formats,
-                                     progress=progress)
+                                     progress=progress, cancel=cancel)
             markers = {k: v for k, v in summary.items() if k not in ("files", "out_dir")}
     report(progress, "done", 1.0)
     summary_doc = {

@@ -162,6 +162,9 @@ def eval_(
     synthetic: int = typer.Option(
         0, help="also run the methods on this many generated pairs with exact truth"
     ),
+    held_out_models: Optional[Path] = typer.Option(
+        None, "--held-out-models", help="a dense model trained with --leave-one-out: each "
+        "fleece is scored with the model trained without it"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
 ) -> None:
     """Run methods on every pair, score them against the markers and write a report."""
@@ -187,7 +190,7 @@ def eval_(
             task = bar.add_task("eval", total=1.0)
             results = run_report(
                 found, specs, out, ablations=names, overlays=overlays,
-                synthetic_seeds=list(range(synthetic)),
+                synthetic_seeds=list(range(synthetic)), held_out_models=held_out_models,
                 progress=lambda text, frac: bar.update(task, description=text[:40], completed=frac),
             )
     except WoolviewError as exc:

@@ -18,6 +18,7 @@ _LAZY = {
     "DescriptorField": ".descriptors",
     "DenseResult": ".growth",
     "MLPWeights": ".model",
+    "held_out_model_path": ".model",
     "RESIDUAL_SCALE": ".features",
     "coverage_mask": ".coverage",
     "dense_grid": ".coverage",

@@ -26,7 +26,8 @@ import numpy as np
 from ..core.atomic import atomic_write_bytes
 from ..core.errors import ConfigError
 
-__all__ = ["FORMAT", "MLPWeights", "load_weights", "save_weights", "shipped_weights_path"]
+__all__ = ["FORMAT", "MLPWeights", "held_out_model_path", "load_weights", "save_weights",
+           "shipped_weights_path"]
 
 FORMAT = "woolview-dense-mlp/2"
 SHIPPED = "dense_mlp.npz"
@@ -154,3 +155,10 @@ def load_weights(path: str | Path | None = None) -> MLPWeights:
                           "plain .npz files: train it again with `woolview train-dense`")
     st = p.resolve().stat()
     return _cached(str(p.resolve()), st.st_mtime_ns, st.st_size)
+
+
+def held_out_model_path(model_path: str | Path, group: str) -> Path:
+    """The model trained without the fleece ``group`` beside ``model_path``:
+    ``<stem>_without_<group>.npz`` (``woolview train-dense --leave-one-out``)."""
+    model_path = Path(model_path)
+    return model_path.with_name(f"{model_path.stem}_without_{group}.npz")

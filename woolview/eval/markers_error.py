@@ -92,6 +92,7 @@ def summarise(errors: list[MarkerErrors]) -> dict[str, float]:
             out[f"{prefix}{k}_px"] = s[k]
             out[f"{prefix}{k}_mm"] = s[k] * MM_PER_PX
     out["undefined"] = int(np.isnan(err).sum())
+    out["moved_undefined"] = int(np.isnan(moved).sum())
     p, r = precision_recall(rp, rt)
     out["removed_markers"] = int(rt.sum())
     out["removed_precision"] = p

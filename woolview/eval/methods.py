@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -116,12 +117,16 @@ def run_method(
     pair: ImagePair,
     masks: MaskCache | None = None,
     cancel: CancelArg = None,
+    *,
+    dense_model: str | Path | None = None,
 ) -> MethodOutput:
     """Run one method on a pair.
 
     Presets run the full pipeline (their own segmentation included in the
     seconds); identity and peers use the shared masks, and their seconds include
     the segmentation once so that all methods are timed load-to-map alike.
+    ``dense_model`` replaces the dense classifier of presets that densify (the
+    held-out model of the pair's fleece).
     """
     from ..pipeline import register
     from .peers import run_peer
@@ -130,6 +135,8 @@ def run_method(
     name, overrides = parse_spec(spec)
     masks = masks or MaskCache(pair)
     cfg = method_config(spec)
+    if cfg is not None and cfg.densify and dense_model is not None:
+        cfg = cfg.with_overrides({"dense.model_path": str(dense_model)})
     if cfg is not None:
         t = time.perf_counter()
         r = register(pair, cfg, cancel=cancel)
@@ -148,7 +155,8 @@ def run_method(
         map_y = np.where(before_mask, yy, np.nan).astype(np.float32)
         matches, info = None, {}
     else:
-        out = run_peer(name, pair.before, pair.after, before_mask, after_mask, **overrides)
+        out = run_peer(name, pair.before, pair.after, before_mask, after_mask, cancel=cancel,
+                       **overrides)
         map_x, map_y, matches, info = out.map_x, out.map_y, out.matches, out.info
     t_map = time.perf_counter() - t
     removed = removed_mask(before_mask, after_mask, map_x, map_y, min_area=sk.min_area,

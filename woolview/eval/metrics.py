@@ -9,17 +9,21 @@ from scipy import ndimage
 def sample_map(map_x: np.ndarray, map_y: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Bilinear lookup of a dense before->after map at before points ``(N, 2)``.
 
-    Points where the map is NaN (outside the before fleece) give NaN.
+    Near the fleece border, where some of a point's four neighbours lie outside
+    the map (NaN), the finite ones are re-weighted; a point is scored when they
+    carry at least half of its bilinear weight (it lies on the fleece side of
+    the border) and is NaN otherwise (outside the before fleece: unscored,
+    counted as ``undefined`` by :func:`woolview.eval.summarise`).
     """
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     coords = np.vstack([xy[:, 1], xy[:, 0]])
     out = np.empty_like(xy)
+    valid = np.isfinite(map_x) & np.isfinite(map_y)
+    w = ndimage.map_coordinates(valid.astype(np.float64), coords, order=1, mode="nearest")
     for k, m in enumerate((map_x, map_y)):
-        valid = np.isfinite(m)
         filled = np.where(valid, m, 0.0)
         v = ndimage.map_coordinates(filled, coords, order=1, mode="nearest")
-        w = ndimage.map_coordinates(valid.astype(np.float64), coords, order=1, mode="nearest")
-        out[:, k] = np.where(w > 0.999, v, np.nan)
+        out[:, k] = np.where(w >= 0.5, v / np.maximum(w, 1e-12), np.nan)
     return out
 
 

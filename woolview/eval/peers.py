@@ -28,6 +28,7 @@ from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
 
 from ..core.config import preset
 from ..core.errors import ConfigError, ImageMismatchError, TooFewMatchesError
+from ..core.progress import CancelArg, check_cancel
 from ..core.types import Matches
 from ..features import to_grey
 from ..fitting import fit_deformation, map_wool
@@ -454,6 +455,7 @@ def peer_gms(
     spacing: int = 16,
     handle_weight: float = 10.0,
     min_matches: int = 3,
+    cancel: CancelArg = None,
 ) -> PeerOutput:
     """Grid-based motion statistics (GMS) match filter, then woolview's ARAP deformation.
 
@@ -518,8 +520,8 @@ def peer_gms(
     # OpenCV keypoint centres sit on pixel centres: x_full = (x_small + 0.5) / s - 0.5
     matches = Matches((pb + 0.5) / f - 0.5, (pa + 0.5) / f - 0.5, dist, "sparse")
     config = preset("sparse", deform__mesh_spacing=spacing, deform__handle_weight=handle_weight)
-    deformation = fit_deformation(matches, bm, config)
-    wool = map_wool(deformation, bm, am, config.skirting)
+    deformation = fit_deformation(matches, bm, config, cancel=cancel)
+    wool = map_wool(deformation, bm, am, config.skirting, cancel=cancel)
     map_x, map_y = wool.map_x, wool.map_y
     info = {"detector": detector.lower(), "features_before": n_b, "features_after": n_a,
             "nn_matches": len(nn), "gms_matches": len(good), "scale": scale,
@@ -561,14 +563,20 @@ def run_peer(
     after: np.ndarray,
     before_mask: np.ndarray,
     after_mask: np.ndarray,
+    *,
+    cancel: CancelArg = None,
     **params,
 ) -> PeerOutput:
     """Run the peer method ``name`` (a key of :data:`PEERS`) with ``params``.
+
+    ``cancel`` is checked before and after the method (each peer is one library
+    call, except GMS, whose deformation fit checks it as it iterates).
 
     Raises
     ------
     ConfigError
         ``name`` is not a known peer, or a parameter is not one it takes.
+    Cancelled
     """
     fn = PEERS.get(str(name).lower())
     if fn is None:
@@ -577,4 +585,9 @@ def run_peer(
         inspect.signature(fn).bind(before, after, before_mask, after_mask, **params)
     except TypeError as exc:
         raise ConfigError(f"peer {name!r}: {exc}") from exc
-    return fn(before, after, before_mask, after_mask, **params)
+    check_cancel(cancel)
+    if "cancel" in inspect.signature(fn).parameters:
+        params["cancel"] = cancel
+    out = fn(before, after, before_mask, after_mask, **params)
+    check_cancel(cancel)
+    return out

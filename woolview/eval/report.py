@@ -92,6 +92,7 @@ def run_report(
     ablations: list[str] = (),
     overlays: bool = True,
     synthetic_seeds: list[int] = (),
+    held_out_models: str | Path | None = None,
     progress: ProgressFn | None = None,
     cancel: CancelArg = None,
 ) -> dict:
@@ -99,7 +100,8 @@ def run_report(
     for ``synthetic_seeds``, the same methods on generated pairs with exact truth."""
     out = Path(out)
     sections = []
-    main = evaluate(pairs, methods, progress=_sub(progress, "methods"), cancel=cancel)
+    main = evaluate(pairs, methods, progress=_sub(progress, "methods"), cancel=cancel,
+                    held_out_models=held_out_models)
     res = write_evaluation(main, out, title="Methods, pooled over all pairs", overlays=overlays)
     sections.append(res["summary"])
     results = {"methods": res["pooled"]}

@@ -7,12 +7,14 @@ import io
 import time
 import traceback
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from ..core.errors import Cancelled, WoolviewError
 from ..core.progress import CancelArg, check_cancel
+from ..dense.model import held_out_model_path
 from ..io.dataset import DatasetPair
 from ..markers.truth import load_marker_truth
 from ..segment import edge_distance
@@ -98,6 +100,7 @@ def evaluate(
     progress: ProgressFn | None = None,
     cancel: CancelArg = None,
     on_output: Callable[[DatasetPair, object], None] | None = None,
+    held_out_models: str | Path | None = None,
 ) -> Evaluation:
     """Run every method on every pair; a failing method on one pair is recorded, not fatal.
 
@@ -105,6 +108,11 @@ def evaluate(
     ----------
     pairs : dataset pairs with marker images
     methods : method specs (see :mod:`woolview.eval.methods`)
+    held_out_models : path, optional
+        A dense model trained with ``--leave-one-out``: methods that densify use,
+        for each pair, the model trained without the pair's fleece
+        (:func:`woolview.dense.held_out_model_path`), so that no fleece is scored
+        by a classifier that saw it. Every such model must exist.
     progress : callable(label, fraction), optional
         Called before each (pair, method) with a ``"pair method"`` label.
     on_output : callable(pair, MethodOutput), optional
@@ -112,6 +120,13 @@ def evaluate(
     """
     for m in methods:
         validate_spec(m)
+    models: dict[str, Path] = {}
+    if held_out_models is not None:
+        models = {dp.fleece: held_out_model_path(held_out_models, dp.fleece) for dp in pairs}
+        missing = sorted({str(p) for p in models.values() if not p.is_file()})
+        if missing:
+            raise WoolviewError(f"held-out dense model(s) not found: {', '.join(missing)} "
+                                "(train them with woolview train-dense --leave-one-out)")
     runs: list[PairRun] = []
     truths: dict[str, object] = {}
     total = max(1, len(pairs) * len(methods))
@@ -134,7 +149,8 @@ def evaluate(
             check_cancel(cancel)
             t = time.perf_counter()
             try:
-                out = run_method(m, pair, masks, cancel=cancel)
+                out = run_method(m, pair, masks, cancel=cancel,
+                                 dense_model=models.get(dp.fleece))
             except Cancelled:
                 raise
             except Exception as exc:  # recorded per pair: one failure must not end the run
@@ -203,15 +219,17 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
     lines = [
         f"## {title}",
         "",
-        "| method | pairs (failed) | markers | mean px | median px | p90 px | moved | moved mean px "
-        "| moved median px | moved p90 px | moved median mm | removed P / R | matches | edge matches "
-        "| s/pair |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| method | pairs (failed) | markers | unscored | mean px | median px | p90 px | moved "
+        "| moved mean px | moved median px | moved p90 px | moved median mm | removed P / R "
+        "| matches | edge matches | s/pair |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- "
+        "| --- |",
     ]
     for m in evaluation.methods:
         s = evaluation.pooled(m)
         lines.append(
-            f"| {m} | {s['pairs']} ({s['failed']}) | {s['n']} | {s['mean_px']:.1f} | "
+            f"| {m} | {s['pairs']} ({s['failed']}) | {s['n']} | {s['undefined']} | "
+            f"{s['mean_px']:.1f} | "
             f"{s['median_px']:.1f} | {s['p90_px']:.1f} | {s['moved_n']} | {s['moved_mean_px']:.1f} | "
             f"{s['moved_median_px']:.1f} | {s['moved_p90_px']:.1f} | {s['moved_median_mm']:.1f} | "
             f"{_pct(s['removed_precision'])} / {_pct(s['removed_recall'])} | "
@@ -225,7 +243,9 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
     lines += [
         "",
         "Moved markers: true displacement > 20 px. Errors are || map(before marker) - after "
-        "marker ||; 0.54 mm/px. Pinning and unpinning the markers shifts the wool against the "
+        "marker ||; 0.54 mm/px. Markers: scored markers (seen before and after); unscored: "
+        "markers of the ground truth where the method's map is undefined (outside its before "
+        "fleece), left out of every figure. Pinning and unpinning the markers shifts the wool against the "
         "unmarked photos by ~5 px (median): that is the noise floor. Removed P / R: precision / recall of the removed mask at the markers "
         "seen before and not after. Matches: median kept correspondences per pair; edge "
         "matches: those within 50 px of the after-fleece edge.",

@@ -52,7 +52,7 @@ import numpy as np
 
 from ..core.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ..core.errors import DatasetError, WoolviewError
-from ..core.progress import ProgressCallback, report
+from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
 from ..io.dataset import DatasetPair
 from ..io.images import load_image, save_image
 from .detect import COLOURS, Markers
@@ -202,12 +202,12 @@ def _image_size(path: Path) -> tuple[int, int]:
     return int(w), int(h)
 
 
-def _load_record(pair: DatasetPair) -> _PairRecord:
+def _load_record(pair: DatasetPair, cancel: CancelArg = None) -> _PairRecord:
     folder = _pair_folder(pair)
     step = str(pair.step)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        corr = load_marker_truth(pair)
+        corr = load_marker_truth(pair, cancel=cancel)
     images: dict[str, Path | None] = {
         "before": pair.before,
         "after": pair.after,
@@ -513,6 +513,7 @@ def export_markers(
     formats: Sequence[str] = FORMATS,
     progress: ProgressCallback | None = None,
     overlays: bool = True,
+    cancel: CancelArg = None,
 ) -> dict[str, Any]:
     """Detect, match and export the marker ground truth of dataset pairs.
 
@@ -533,6 +534,9 @@ def export_markers(
         ``progress(stage, fraction)``, called before each pair and at the end.
     overlays : bool
         Also draw a side-by-side overlay per pair.
+    cancel : CancelToken or callable, optional
+        Checked between pairs and inside each pair's detection; raises
+        ``Cancelled`` (files of earlier pairs stay; the tables are not written).
 
     Returns
     -------
@@ -561,9 +565,10 @@ def export_markers(
     failed: list[dict[str, str]] = []
     n = len(pairs)
     for k, pair in enumerate(pairs):
+        check_cancel(cancel)
         report(progress, "markers", k / max(n, 1))
         try:
-            rec = _load_record(pair)
+            rec = _load_record(pair, cancel)
         except (WoolviewError, OSError) as exc:
             failed.append({"pair": pair.name, "error": str(exc)})
             per_pair.append({"pair": pair.name, "error": str(exc)})

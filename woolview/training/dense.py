@@ -46,7 +46,7 @@ from ..core.types import Matches
 from ..dense.candidates import _distances, _valid
 from ..dense.descriptors import DescriptorField, describe, descriptor_field
 from ..dense.features import RESIDUAL_SCALE, input_vector
-from ..dense.model import save_weights
+from ..dense.model import held_out_model_path, save_weights
 from .mlp import DenseMLP, weights_of
 
 __all__ = [
@@ -743,8 +743,3 @@ def train_dense_model(
     atomic_write_json(out_path.with_suffix(".json"), metrics)
     return metrics
 
-
-def held_out_model_path(out_path: str | Path, fleece: str) -> Path:
-    """The model trained without ``fleece`` beside ``out_path`` (``<stem>_without_<fleece>.npz``)."""
-    out_path = Path(out_path)
-    return out_path.with_name(f"{out_path.stem}_without_{fleece}.npz")
