@@ -51,10 +51,10 @@ _LAZY = {
     "damage_rgb": ".render",
     "particle_mask": ".render",
     "render_particles": ".render",
-    "SimulationResult": ".simulate",
-    "run_simulation": ".simulate",
-    "simulate": ".simulate",
-    "simulation_errors": ".simulate",
+    "SimulationResult": ".driver",
+    "run_simulation": ".driver",
+    "simulate": ".driver",
+    "simulation_errors": ".driver",
 }
 
 __all__ = sorted(_LAZY)
