@@ -41,7 +41,7 @@ def main() -> None:
         i = rng.integers(len(targets))
         targets[i] += rng.uniform(-40, 40, 2)
         t = time.perf_counter()
-        moved = deform.resolve(targets, iterations=dc.iterations)
+        moved = deform.refit(kept.before_xy, targets, iterations=dc.iterations)
         t1 = time.perf_counter()
         moved.dense_map(pair.shape, result.before_mask)
         t2 = time.perf_counter()

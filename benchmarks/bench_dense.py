@@ -26,12 +26,13 @@ from _common import dataset_path, machine
 
 from woolview.core.config import preset
 from woolview.core.types import Matches
-from woolview.dense import DenseConfig, densify
+from woolview.dense import densify
 from woolview.eval.markers_error import marker_errors
-from woolview.eval.runner import edge_match_count, load_ground_truth
+from woolview.eval.runner import edge_match_count
+from woolview.fitting import fit
 from woolview.io import discover_dataset
-from woolview.pipeline import fit_deformation, register
-from woolview.skirting import removed_mask
+from woolview.markers import load_marker_truth
+from woolview.pipeline import register
 
 
 def _stats(v: np.ndarray) -> dict[str, float]:
@@ -50,11 +51,14 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("dataset", nargs="?")
     ap.add_argument("--limit", type=int, default=0, help="only the first N pairs")
-    ap.add_argument("--config", default="{}", help="DenseConfig overrides as JSON")
+    ap.add_argument("--config", default="{}", help="dense-stage overrides as JSON, e.g. "
+                    '{"grid_step": 8}')
     ap.add_argument("--json", default=None, help="write per-pair results to this file")
     args = ap.parse_args()
-    cfg = DenseConfig(**json.loads(args.config))
     reg_cfg = preset("sparse")
+    dense_cfg = preset("dense").with_overrides(
+        {f"dense.{k}": v for k, v in json.loads(args.config).items()})
+    cfg = dense_cfg.dense
     pairs = [p for p in discover_dataset(dataset_path(args.dataset))
              if p.before_markers is not None and p.after_markers is not None]
     if args.limit:
@@ -64,7 +68,7 @@ def main() -> None:
     t0 = time.perf_counter()
     warm = pairs[0].load()
     r = register(warm, reg_cfg)
-    densify(warm, r.before_mask, r.after_mask, r.matches, r.deformation, cfg)
+    densify(warm, r.before_mask, r.after_mask, r.matches, config=dense_cfg)
     print(f"warm-up: {time.perf_counter() - t0:.1f} s\n")
 
     head = (f"{'pair':<13}{'moved':>6} | {'sparse med mean p90':>21} | {'dense med mean p90':>21}"
@@ -75,20 +79,16 @@ def main() -> None:
     moved: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
     every: dict[str, list] = defaultdict(list)
     for dp in pairs:
-        gt = load_ground_truth(dp)
         pair = dp.load()
+        gt = load_marker_truth(dp, clean=(pair.before, pair.after))
         r = register(pair, reg_cfg)
         e_sp = marker_errors(r.map_x, r.map_y, r.removed, gt)
         t = time.perf_counter()
-        res = densify(pair, r.before_mask, r.after_mask, r.matches, r.deformation, cfg)
+        res = densify(pair, r.before_mask, r.after_mask, r.matches, config=dense_cfg)
         dense_s = time.perf_counter() - t
         allm = Matches.concatenate([r.matches, res.matches])
-        final = fit_deformation(allm, r.before_mask, reg_cfg)
-        mx, my = final.dense_map(pair.shape, r.before_mask)
-        rem = removed_mask(r.before_mask, r.after_mask, mx, my,
-                           min_area=reg_cfg.skirting.min_area,
-                           smooth_radius=reg_cfg.skirting.smooth_radius)
-        e_dn = marker_errors(mx, my, rem, gt)
+        final = fit(pair, allm, dense_cfg, masks=(r.before_mask, r.after_mask))
+        e_dn = marker_errors(final.map_x, final.map_y, final.removed, gt)
         edge_sp = edge_match_count(r.matches, r.after_mask)
         edge_all = edge_match_count(allm, r.after_mask)
         s_sp, s_dn = _stats(e_sp.error[e_sp.moved]), _stats(e_dn.error[e_dn.moved])

@@ -5,6 +5,7 @@ from conftest import synthetic_pair
 from woolview.core.config import preset
 from woolview.core.errors import Cancelled, TooFewMatchesError
 from woolview.core.progress import CancelToken
+from woolview.core.types import Matches
 from woolview.demo import _truth_from_pair, BundledSample, evaluate_on_sample
 from woolview.io import pair_from_arrays
 from woolview.pipeline import OPTIONAL_STAGES, STAGES, register
@@ -111,3 +112,51 @@ def test_registration_repeats_exactly():
     np.testing.assert_array_equal(a.putative.before_xy, b.putative.before_xy)
     np.testing.assert_array_equal(a.inliers, b.inliers)
     np.testing.assert_array_equal(a.map_x, b.map_x)
+
+
+@pytest.mark.parametrize("method", ["ed", "tps", "affine"])
+def test_dense_preset_honours_the_configured_model(method):
+    """The dense matches are fitted by the model the configuration names, and the report
+    says which model that was."""
+    from woolview.core.config import preset
+
+    sp = synthetic_pair(0)
+    cfg = preset("dense").with_overrides({
+        "deform.method": method, "dense.grid_step": 6, "dense.cover_radius": 8.0,
+        "dense.bin_size": 4, "dense.search_radius": 16, "dense.search_step": 2,
+        "dense.seed_rounds": 0})
+    r = register(sp.image_pair(), cfg)
+    assert r.deformation.name == method and r.summary()["deformation"] == method
+    assert len(r.dense_matches) > 0
+    assert set(r.correspondences.origin) == {"sparse", "dense"}
+
+
+def test_dense_without_a_model_is_a_config_error():
+    from woolview.core.config import preset
+    from woolview.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="densify needs deform.method"):
+        preset("dense", deform__method="none")
+
+
+def test_register_is_the_fit_of_its_own_correspondences():
+    """register = matching + filtering + fit: fitting its correspondences again (from a
+    saved project, say) gives the very same registration."""
+    from woolview.fitting import fit
+
+    sp = synthetic_pair(1)
+    pair = sp.image_pair()
+    r = register(pair, "sparse")
+    again = fit(pair, r.correspondences, r.config)
+    for a, b in ((again.map_x, r.map_x), (again.map_y, r.map_y), (again.removed, r.removed)):
+        np.testing.assert_array_equal(a, b)
+    assert len(again.skirting_line) == len(r.skirting_line)
+    # a zero weight takes a correspondence out of the fit, a larger one pulls harder
+    c = r.correspondences
+    w = np.ones(len(c))
+    w[: len(c) // 2] = 0.0
+    half = fit(pair, Matches(c.before_xy, c.after_xy, c.score, c.origin, w), r.config,
+               masks=(r.before_mask, r.after_mask))
+    ref = fit(pair, c.subset(slice(len(c) // 2, None)), r.config,
+              masks=(r.before_mask, r.after_mask))
+    np.testing.assert_allclose(half.map_x, ref.map_x, atol=1e-3, equal_nan=True)

@@ -7,7 +7,14 @@ import math
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from .errors import ConfigError
 
@@ -162,6 +169,13 @@ class RegistrationConfig(_Stage):
     dense: DenseConfig = DenseConfig()
     seed: int = 0
 
+    @model_validator(mode="after")
+    def _dense_needs_a_model(self) -> "RegistrationConfig":
+        if self.densify and self.deform.method == "none":
+            raise ValueError("the dense stage grows matches for a deformation model: "
+                             "densify needs deform.method other than 'none'")
+        return self
+
     def with_overrides(self, overrides: dict[str, Any]) -> "RegistrationConfig":
         """A copy with dotted-key overrides, e.g. ``{"deform.method": "tps"}``."""
         data = self.model_dump()
@@ -211,7 +225,9 @@ def _validate(data: dict) -> RegistrationConfig:
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(x) for x in first["loc"])
-        raise ConfigError(f"invalid configuration {where}: {first['msg']}") from None
+        msg = str(first["msg"]).removeprefix("Value error, ")
+        raise ConfigError(f"invalid configuration {where}: {msg}" if where
+                          else f"invalid configuration: {msg}") from None
 
 
 def preset(name: str, **overrides: Any) -> RegistrationConfig:
