@@ -78,7 +78,7 @@ def main() -> None:
     w.start_run(preset("sparse"))
     pump_until(lambda: done)
     run_s = time.perf_counter() - t
-    pump_until(lambda: not w.tasks.running())  # marker detection
+    pump_until(lambda: not w.tasks.in_flight())  # marker detection
     pump_until(lambda: m.output is not None and m.solve_idle)
 
     shown: list = []

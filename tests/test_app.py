@@ -65,7 +65,7 @@ def opened_with_result(qtbot, w: MainWindow, folder: Path = SAMPLE) -> None:
     assert w.open_pair(folder / "before.png", folder / "after.png", name="sample")
     with qtbot.waitSignal(w.taskFinished, timeout=20000):  # marker detection
         pass
-    w._run_finished(sample_result())
+    w.tasks.apply_run(sample_result())
     qtbot.waitUntil(lambda: w.model.output is not None, timeout=10000)
 
 
@@ -311,9 +311,9 @@ def test_save_reload_project_and_autosave_recovery(qtbot, window, tmp_path):
 
     os.utime(auto, (time.time() + 10, time.time() + 10))
     window.model.mark_saved()  # pretend nothing is pending, as after a crash
-    window._autosave_file = None
+    window.files.autosave_file = None
     asked = []
-    window.ask = lambda title, text, buttons=("Yes", "No"): asked.append(title) or buttons[0]
+    window.prompts.ask = lambda title, text, buttons=("Yes", "No"): asked.append(title) or buttons[0]
     with qtbot.waitSignal(window.runFinished, timeout=30000):
         assert window.open_project(path)
     assert asked == ["Recover unsaved changes?"]
@@ -336,7 +336,7 @@ def test_project_errors_are_messages(qtbot, window, tmp_path):
     assert window.save_project(path)
     window.close_session()
     (folder / "after.png").unlink()
-    window.ask = lambda title, text, buttons=("Yes", "No"): buttons[-1]
+    window.prompts.ask = lambda title, text, buttons=("Yes", "No"): buttons[-1]
     assert not window.open_project(path)
     assert "after image" in window.messages[-1][1] and "not found" in window.messages[-1][1]
     with pytest.raises(Exception, match="not found"):
@@ -456,7 +456,7 @@ def test_recover_an_unsaved_session(qtbot, window):
     auto = window.autosave_now()
     assert auto is not None and auto.parent.name == "recovery"
     n = len(m.matches)
-    window._autosave_file = None  # as after a crash: the file stays
+    window.files.autosave_file = None  # as after a crash: the file stays
     window.model.mark_saved()
     assert window.close_session()
     assert window.start_page.recovery.count() == 1

@@ -74,9 +74,14 @@ class TaskRunner(QObject):
         self.pool.setMaxThreadCount(threads)
         self.tasks: set[Task] = set()
 
-    def start(self, name: str, fn: TaskFn) -> Task:
+    def start(self, name: str, fn: TaskFn,
+              connect: Callable[[Task], None] | None = None) -> Task:
+        """Start ``fn`` in a worker; ``connect(task)`` hooks up its signals first
+        (a signal emitted before anything is connected to it is lost)."""
         task = Task(name, fn)
         self.tasks.add(task)
+        if connect is not None:
+            connect(task)
         task.signals.done.connect(lambda t=task: self.tasks.discard(t))
         self.pool.start(task)
         return task
