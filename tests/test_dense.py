@@ -253,3 +253,32 @@ def test_wide_seeds_find_a_flap_that_slid_far():
 def test_wide_seeds_reject_unrelated_wool():
     pts, res = _seed_case(lambda b, rng: rng.uniform(0, 255, b.shape).astype(np.uint8))
     assert len(res.index) <= 0.1 * len(pts)
+
+
+def test_saving_a_model_is_atomic(tmp_path, monkeypatch):
+    """A save that fails half-way leaves the previous model byte for byte, and no stray file."""
+    import os
+
+    path = save_weights(tmp_path / "m.npz", _random_weights(seed=1))
+    before = path.read_bytes()
+
+    def broken(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", broken)
+    with pytest.raises(OSError, match="disk full"):
+        save_weights(path, _random_weights(seed=2))
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.npz"]
+
+
+def test_inference_imports_no_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['torch'] = None\n"
+            "from woolview.dense import load_weights, densify\n"
+            "import woolview.pipeline, woolview.fitting\n"
+            "assert load_weights().n_inputs == 6\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
