@@ -26,7 +26,7 @@ from typing import Iterator
 
 import numpy as np
 
-from .core.config import RegistrationConfig, SegmentConfig, SkirtingConfig, preset
+from .core.config import RegistrationConfig, SegmentConfig, SkirtingConfig, as_config
 from .core.errors import ConfigError, TooFewMatchesError
 from .core.progress import CancelArg, ProgressCallback, check_cancel, report
 from .core.types import Features, ImagePair, Matches
@@ -355,10 +355,7 @@ def fit(
     ------
     TooFewMatchesError, ConfigError, EmptyMaskError, Cancelled
     """
-    if config is None:
-        config = preset("sparse")
-    elif isinstance(config, str):
-        config = preset(config)
+    config = as_config(config)
     if not isinstance(correspondences, Matches):
         raise ConfigError("correspondences must be a woolview.Matches")
     t = {} if timings is None else timings

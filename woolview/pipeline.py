@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .core.config import RegistrationConfig, preset
+from .core.config import RegistrationConfig, as_config
 from .core.errors import TooFewMatchesError
 from .core.progress import CancelArg, ProgressCallback
 from .core.types import ImagePair, Matches
@@ -86,10 +86,7 @@ def register(
     ------
     EmptyMaskError, TooFewMatchesError, Cancelled, ConfigError
     """
-    if config is None:
-        config = preset("sparse")
-    elif isinstance(config, str):
-        config = preset(config)
+    config = as_config(config)
     timings: dict[str, float] = {}
     with timed(timings, "segment", progress, cancel):
         masks = fleece_masks(pair, config.segment)

@@ -243,6 +243,16 @@ def preset(name: str, **overrides: Any) -> RegistrationConfig:
     return cfg
 
 
+def as_config(config: RegistrationConfig | str | None, default: str = "sparse"
+              ) -> RegistrationConfig:
+    """``config`` itself, the preset it names, or the ``default`` preset for None."""
+    if config is None:
+        return preset(default)
+    if isinstance(config, str):
+        return preset(config)
+    return config
+
+
 def load_config(path: str | Path) -> RegistrationConfig:
     """Read a configuration JSON file (as written by :meth:`RegistrationConfig.to_json`)."""
     path = Path(path)

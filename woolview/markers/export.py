@@ -506,6 +506,29 @@ def _overlay_image(rec: _PairRecord, width: int = OVERLAY_WIDTH) -> np.ndarray:
 # the export
 
 
+def _check_formats(formats: Sequence[str]) -> tuple[str, ...]:
+    formats = tuple(dict.fromkeys(str(f).lower() for f in formats))
+    bad = [f for f in formats if f not in FORMATS]
+    if bad:
+        raise ValueError(f"unknown marker export format(s) {bad}; choose from {list(FORMATS)}")
+    return formats
+
+
+def _write_tables(records: list[_PairRecord], out: Path, formats: tuple[str, ...],
+                  files: dict[str, list[Path]]) -> None:
+    """The dataset-wide files of ``formats`` (CSV, JSON, CVAT) for ``records``."""
+    if "csv" in formats:
+        _write_markers_csv(out / CSV_FILE, records)
+        _write_after_only_csv(out / AFTER_ONLY_FILE, records)
+        files["csv"] += [out / CSV_FILE, out / AFTER_ONLY_FILE]
+    if "json" in formats:
+        atomic_write_json(out / JSON_FILE, _correspondences_json(records, out))
+        files["json"].append(out / JSON_FILE)
+    if "cvat" in formats:
+        atomic_write_bytes(out / CVAT_FILE, _cvat_xml(records))
+        files["cvat"].append(out / CVAT_FILE)
+
+
 def export_markers(
     pairs: Sequence[DatasetPair],
     out_dir: str | Path,
@@ -553,10 +576,7 @@ def export_markers(
     ValueError
         An unknown format.
     """
-    formats = tuple(dict.fromkeys(str(f).lower() for f in formats))
-    bad = [f for f in formats if f not in FORMATS]
-    if bad:
-        raise ValueError(f"unknown marker export format(s) {bad}; choose from {list(FORMATS)}")
+    formats = _check_formats(formats)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, list[Path]] = {k: [] for k in (*formats, *(["overlays"] if overlays else []))}
@@ -590,16 +610,7 @@ def export_markers(
             path = out / OVERLAY_DIR / f"{rec.fleece}_{rec.step}.png"
             save_image(path, _overlay_image(rec))
             files["overlays"].append(path)
-    if "csv" in formats:
-        _write_markers_csv(out / CSV_FILE, records)
-        _write_after_only_csv(out / AFTER_ONLY_FILE, records)
-        files["csv"] += [out / CSV_FILE, out / AFTER_ONLY_FILE]
-    if "json" in formats:
-        atomic_write_json(out / JSON_FILE, _correspondences_json(records, out))
-        files["json"].append(out / JSON_FILE)
-    if "cvat" in formats:
-        atomic_write_bytes(out / CVAT_FILE, _cvat_xml(records))
-        files["cvat"].append(out / CVAT_FILE)
+    _write_tables(records, out, formats, files)
     report(progress, "markers", 1.0)
     return {
         "out_dir": out,
@@ -745,10 +756,7 @@ def export_pair_markers(
     before_markers, after_markers : the marker photos (default: the inputs)
     size : (width, height) of the marker photos; read from them when omitted
     """
-    formats = tuple(dict.fromkeys(str(f).lower() for f in formats))
-    bad = [f for f in formats if f not in FORMATS]
-    if bad:
-        raise ValueError(f"unknown marker export format(s) {bad}; choose from {list(FORMATS)}")
+    formats = _check_formats(formats)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     bm = Path(before_markers or before_image)
@@ -764,18 +772,7 @@ def export_pair_markers(
         root=bm.parent, images=images, size=sizes, markers=rows, after_only=extra, corr=corr,
     )
     files: dict[str, list[Path]] = {k: [] for k in formats}
-    if "csv" in formats:
-        _write_markers_csv(out / CSV_FILE, [rec])
-        _write_after_only_csv(out / AFTER_ONLY_FILE, [rec])
-        files["csv"] += [out / CSV_FILE, out / AFTER_ONLY_FILE]
-    if "json" in formats:
-        atomic_write_json(out / JSON_FILE, _correspondences_json([rec], out))
-        files["json"].append(out / JSON_FILE)
+    _write_tables([rec], out, formats, files)
     if "labelme" in formats:
         files["labelme"] += _write_labelme(rec, out / LABELME_DIR)
-    if "cvat" in formats:
-        atomic_write_bytes(out / CVAT_FILE, _cvat_xml([rec]))
-        files["cvat"].append(out / CVAT_FILE)
     return files
-
-
