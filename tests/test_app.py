@@ -106,10 +106,13 @@ def test_run_error_is_a_message_not_a_crash(qtbot, window, tmp_path):
     for name in ("before.png", "after.png"):
         save_image(tmp_path / name, rng.integers(0, 40, (80, 90, 3), dtype=np.uint8))
     assert window.open_pair(tmp_path / "before.png", tmp_path / "after.png")
-    with qtbot.waitSignal(window.runFinished, timeout=30000):
+    with qtbot.waitSignal(window.runFinished, timeout=30000) as blocker:
         window.start_run(preset("sparse"))
+    assert blocker.args == ["failed"]
     assert window.messages and window.messages[-1][0] == "Registering failed"
     assert window.isVisible() and window.run_panel.run_button.isEnabled()
+    assert window.run_panel.stage.text() == "Failed"
+    assert window.stage_label.text() == "Registering: failed"
 
 
 def test_open_bad_input_messages(window, tmp_path):

@@ -15,7 +15,7 @@ import numpy as np
 from ..core.config import RegistrationConfig
 from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
 from ..core.tables import MarkerTable, MatchTable
-from ..core.types import ImagePair
+from ..core.types import ImagePair, Matches
 from ..fitting import RegistrationResult, fit
 from ..io.dataset import DatasetPair
 from ..markers import MarkerCorrespondences
@@ -34,8 +34,18 @@ def refit(pair: ImagePair, table: MatchTable, config: RegistrationConfig,
           progress: ProgressCallback | None = None,
           cancel: CancelArg = None) -> RegistrationResult:
     """A registration from the session's active correspondences (a reopened
-    project): ``woolview.fitting.fit``, no feature detection."""
-    return fit(pair, table.handles(), config, progress=progress, cancel=cancel)
+    project): ``woolview.fitting.fit``, no feature detection.
+
+    The result's ``putative`` and ``inliers`` are the table's sparse rows and
+    the filter's verdict on them, as the run that made the table had them, so
+    that its summary counts what the table holds.
+    """
+    result = fit(pair, table.handles(), config, progress=progress, cancel=cancel)
+    sparse = np.flatnonzero(table.origin == "sparse")
+    result.putative = Matches(table.before_xy[sparse], table.after_xy[sparse],
+                              table.score[sparse], table.origin[sparse], table.weight[sparse])
+    result.inliers = table.kept[sparse].copy()
+    return result
 
 
 def load_markers(pair: DatasetPair, clean: tuple[np.ndarray, np.ndarray],

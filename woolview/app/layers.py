@@ -20,7 +20,6 @@ from .style import (
 )
 from .views.photo_view import PhotoView, set_image_scaled
 
-
 DENSE_LAYER = 400
 """Layers with more points than this are drawn as small dots."""
 DENSE_POINT_SIZE = 3

@@ -9,14 +9,15 @@ deformation; the views get its pictures through :attr:`SessionModel.overlayChang
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import numpy as np
 from PySide6.QtCore import QObject, Signal
 from PySide6.QtGui import QUndoStack
 
 from ..core.tables import MarkerTable, MatchRow, MatchTable
 from ..eval.markers_error import MarkerErrors, marker_errors
-from ..markers import MarkerCorrespondences
 from ..fitting import RegistrationResult
+from ..markers import MarkerCorrespondences
 from .session import Session
 from .solve import SolveEngine, SolveOutput, SolveRequest
 from .workers import SolveThread

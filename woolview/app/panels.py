@@ -23,9 +23,22 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from ..core.config import PRESETS, DeformConfig, FeatureConfig, FilterConfig, RegistrationConfig, preset
+from ..core.config import (
+    PRESETS,
+    DeformConfig,
+    FeatureConfig,
+    FilterConfig,
+    RegistrationConfig,
+    preset,
+)
 from ..core.tables import LAYERS
-from .style import LAYER_COLOURS, LAYER_DEFAULT_VISIBLE, LAYER_TITLES, LINE_COLOUR, MARKER_COLOURS
+from .style import (
+    LAYER_COLOURS,
+    LAYER_DEFAULT_VISIBLE,
+    LAYER_TITLES,
+    LINE_COLOUR,
+    MARKER_COLOURS,
+)
 
 
 def swatch(rgb: tuple[int, int, int], size: int = 12, ring: bool = False) -> QIcon:
@@ -178,6 +191,9 @@ class RunPanel(QWidget):
         self.set_config(preset("sparse"))
 
     def set_config(self, cfg: RegistrationConfig) -> None:
+        """Show ``cfg``; :meth:`config` gives it back with the panel's choices on top
+        (a project's or a caller's settings the panel has no control for are kept)."""
+        self._base = cfg
         for combo, value in ((self.detector, cfg.features.detector),
                              (self.filter, cfg.filter.method), (self.deform, cfg.deform.method)):
             combo.blockSignals(True)
@@ -190,7 +206,10 @@ class RunPanel(QWidget):
             self.preset.blockSignals(False)
 
     def config(self) -> RegistrationConfig:
-        return preset(self.preset.currentText()).with_overrides({
+        """The settings shown: the last :meth:`set_config` (or chosen preset) with
+        the detector, filter, deformation and mesh spacing of the panel (choosing
+        a preset replaces the rest)."""
+        return self._base.with_overrides({
             "features.detector": self.detector.currentText(),
             "filter.method": self.filter.currentText(),
             "deform.method": self.deform.currentText(),

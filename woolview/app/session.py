@@ -10,11 +10,11 @@ import numpy as np
 
 from ..core.config import RegistrationConfig, preset
 from ..core.tables import MarkerTable, MatchTable
+from ..core.types import ImagePair
+from ..fitting import RegistrationResult
 from ..io.dataset import DatasetPair
 from ..project import Project
 from .state import new_session_id
-from ..core.types import ImagePair
-from ..fitting import RegistrationResult
 
 
 @dataclass

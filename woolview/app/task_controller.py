@@ -151,7 +151,14 @@ class TaskController(QObject):
                                          + (f", {added}" if added else ""))
 
     def apply_refit(self, result: RegistrationResult) -> None:
-        """Make a re-fit's result the session's (the table stays as it is)."""
+        """Make a re-fit's result the session's (the table stays as it is); the
+        optional stages' reports of the run that made the table are kept."""
+        s = self.model.session
+        if s is None:
+            return
+        if not result.stages:
+            earlier = s.result.stages if s.result is not None else (s.summary or {}).get("stages")
+            result.stages = dict(earlier or {})
         self.model.set_result(result, None)
         self._show_timings(result, "Fit")
         self.run_panel.set_progress(1.0, "Fitted to the saved correspondences")

@@ -250,6 +250,8 @@ class EditTools(QObject):
             parts.append("residual –" if not np.isfinite(r) else f"residual {r:.2f} px")
             if t.origin[i] != "manual":
                 parts.append(f"score {t.score[i]:.3f}")
+            if t.weight[i] != 1.0:
+                parts.append(f"weight {t.weight[i]:.2f}")
             return ", ".join(parts)
         m = self.model.markers
         if m is None or sel.index >= m.count(sel.side):

@@ -44,7 +44,7 @@ class _ColumnsModel(QAbstractTableModel):
 
 class MatchTableModel(_ColumnsModel):
     COLUMNS = ("#", "Layer", "Active", "Before x", "Before y", "After x", "After y",
-               "Residual px", "Score")
+               "Residual px", "Score", "Weight")
 
     def __init__(self, model: SessionModel) -> None:
         super().__init__()
@@ -88,7 +88,9 @@ class MatchTableModel(_ColumnsModel):
         if c == 7:
             res = self.model.session.residual if self.model.session else None
             return float(res[r]) if res is not None and r < len(res) else float("nan")
-        return float(t.score[r])
+        if c == 8:
+            return float(t.score[r])
+        return float(t.weight[r])
 
     def data(self, index: Index, role: int = Qt.ItemDataRole.DisplayRole) -> Any:
         if not index.isValid() or index.row() >= len(self.model.matches):
@@ -106,8 +108,8 @@ class MatchTableModel(_ColumnsModel):
                                                   else "")
             if c == 2:
                 return "yes" if v else "no"
-            if c == 8:
-                return _num(v, 3)
+            if c in (8, 9):
+                return _num(v, 3 if c == 8 else 2)
             return _num(v) if isinstance(v, float) else str(v)
         if role == Qt.ItemDataRole.ForegroundRole and c == 1 and r < len(self._layers):
             return QColor(*LAYER_COLOURS.get(str(self._layers[r]), (220, 220, 220)))
