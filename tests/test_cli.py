@@ -6,7 +6,7 @@ from typer.testing import CliRunner
 
 from woolview.cli import app
 from woolview.io import save_image
-from woolview.outputs import load_registration_npz
+from woolview.outputs import RESULT_FILES, load_result
 from woolview.skirting import from_geojson
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -20,12 +20,16 @@ def test_register_writes_every_output(tmp_path):
                               "-o", str(out), "-q"])
     assert res.exit_code == 0, res.output
     for name in ["registration.npz", "skirting_line.geojson", "overlay.png", "matches.png",
-                 "warped_after.png", "removed.png", "report.json"]:
+                 "warped_after.png", "removed.png", "report.json", "manifest.json"]:
         assert (out / name).is_file(), name
-    reg = load_registration_npz(out / "registration.npz")
+    assert not (out / "INCOMPLETE.txt").exists()
+    loaded = load_result(out)
+    reg = loaded.arrays
     assert reg["map_x"].dtype == np.float32
     assert np.isnan(reg["map_x"][reg["before_mask"] == 0]).all()
+    assert set(loaded.manifest["files"]) == set(RESULT_FILES.values())
     report = json.loads((out / "report.json").read_text())
+    assert loaded.report == report
     assert report["counts"]["kept_matches"] > 100
     assert set(report["seconds"]) >= {"segment", "features", "filter", "deform", "skirting"}
     assert report["config"]["deform"]["method"] == "arap"

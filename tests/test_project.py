@@ -135,7 +135,7 @@ def test_corrupt_and_foreign_files(tmp_path):
     with pytest.raises(ProjectError, match="newer woolview"):
         pj.load_project(bad)
     bad.write_text('{"schema": 1, "kind": "woolview-project", "images": {}}')
-    with pytest.raises(ProjectError, match="'before' is missing"):
+    with pytest.raises(ProjectError, match="'images.before' is missing"):
         pj.load_project(bad)
     with pytest.raises(ProjectError, match="not found"):
         pj.load_project(tmp_path / "nope.woolview")

@@ -1,13 +1,24 @@
-"""The ``woolview`` command line."""
+"""The ``woolview`` command line.
+
+Every command ends in one of three ways: its results and exit code 0; one line
+``error: ...`` on stderr and exit code 2 (bad input, an unusable output folder,
+nothing that succeeded); or ``error: interrupted`` and exit code 130 on Ctrl-C
+(143 on SIGTERM), leaving any result folder marked incomplete
+(:mod:`woolview.outputs`).
+"""
 
 from __future__ import annotations
 
+import signal
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Optional
+from typing import NoReturn, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from .core.errors import WoolviewError
@@ -50,9 +61,48 @@ class _StageProgress:
         self.bar.__exit__(*exc)
 
 
-def _fail(message: str) -> None:
-    console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
-    raise typer.Exit(code=2)
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143
+_interrupt_exit = EXIT_INTERRUPTED
+
+
+def _fail(message: str) -> NoReturn:
+    """One line ``error: message`` on stderr, exit code 2."""
+    _print_error(message)
+    raise typer.Exit(code=EXIT_BAD_INPUT)
+
+
+def _print_error(message: str) -> None:
+    text = " ".join(str(message).split()) or "failed"
+    console.print(f"[bold red]error:[/] {escape(text)}", highlight=False, soft_wrap=True)
+
+
+def _warn(message: str) -> None:
+    console.print(f"[yellow]warning:[/] {escape(' '.join(message.split()))}", highlight=False,
+                  soft_wrap=True)
+
+
+@contextmanager
+def _user_errors() -> Iterator[None]:
+    """Turn what a user can cause into one line and an exit code, never a traceback.
+
+    Bad input (:class:`WoolviewError`) and the system refusing a read or write
+    (``OSError``, ``MemoryError``) exit 2; Ctrl-C prints ``interrupted`` and exits
+    130 (typer would swallow it silently).
+    """
+    try:
+        yield
+    except WoolviewError as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        _print_error("interrupted")
+        raise typer.Exit(code=_interrupt_exit) from None
+    except MemoryError:
+        _fail("not enough memory (is an image or a setting far larger than intended?)")
+    except OSError as exc:
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        _fail(f"{exc.strerror or exc}{where}")
 
 
 def _build_config(preset_name: str, detector: Optional[str], filter_: Optional[str],
@@ -82,6 +132,13 @@ def _run(pair, cfg, out: Path, quiet: bool, extra_report: dict | None = None):
     return result, paths
 
 
+def _output_folder(out: Path, inputs: tuple[Path, ...] = ()):
+    """The output folder checked before any work (see :func:`woolview.outputs.claimed_output_dir`)."""
+    from .outputs import claimed_output_dir
+
+    return claimed_output_dir(out, inputs=inputs)
+
+
 @app.command()
 def register(
     before: Path = typer.Argument(..., help="photo before skirting (PNG/JPEG/TIFF)"),
@@ -98,14 +155,13 @@ def register(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
 ) -> None:
     """Register AFTER onto BEFORE and write the skirting line, maps and pictures to OUT."""
-    from .io.images import load_pair
+    with _user_errors():
+        from .io.images import load_pair
 
-    try:
         cfg = _build_config(preset_name, detector, filter_, deform, config_file, seed)
-        pair = load_pair(before, after)
-        result, paths = _run(pair, cfg, out, quiet)
-    except WoolviewError as exc:
-        _fail(str(exc))
+        with _output_folder(out, inputs=(before, after)):
+            pair = load_pair(before, after)
+            result, paths = _run(pair, cfg, out, quiet)
     s = result.summary()
     c = s["counts"]
     dense = f" + {c['dense_matches']} dense" if c.get("dense_matches") else ""
@@ -124,19 +180,17 @@ def demo(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
 ) -> None:
     """Run the main job on the bundled sample pair and compare it with its ground truth."""
-    from .demo import evaluate_on_sample, load_bundled_sample
-
-    try:
-        cfg = _build_config(preset_name, None, None, None, None, None)
-        sample, source = load_bundled_sample()
-        out_console.print(f"sample pair: {source}")
-        result, paths = _run(sample.pair, cfg, out, quiet)
-        scores = evaluate_on_sample(result, sample)
+    with _user_errors():
         from .core.atomic import atomic_write_json
+        from .demo import evaluate_on_sample, load_bundled_sample
 
-        atomic_write_json(out / "demo_scores.json", scores)
-    except WoolviewError as exc:
-        _fail(str(exc))
+        cfg = _build_config(preset_name, None, None, None, None, None)
+        with _output_folder(out):
+            sample, source = load_bundled_sample()
+            out_console.print(f"sample pair: {source}")
+            result, paths = _run(sample.pair, cfg, out, quiet)
+            scores = evaluate_on_sample(result, sample)
+            atomic_write_json(out / "demo_scores.json", scores)
     out_console.print(f"wrote {out.resolve()}/")
     for name, path in paths.items():
         out_console.print(f"  {name:<13} {path.name}")
@@ -168,12 +222,12 @@ def eval_(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
 ) -> None:
     """Run methods on every pair, score them against the markers and write a report."""
-    from .eval.ablations import ABLATIONS
-    from .eval.methods import validate_spec
-    from .eval.report import run_report
-    from .io.dataset import discover_dataset
+    with _user_errors():
+        from .eval.ablations import ABLATIONS
+        from .eval.methods import validate_spec
+        from .eval.report import run_report
+        from .io.dataset import discover_dataset
 
-    try:
         specs = _split_specs(methods)
         for spec in specs:
             validate_spec(spec)
@@ -182,25 +236,28 @@ def eval_(
         for a in names:
             if a not in ABLATIONS:
                 raise WoolviewError(f"unknown ablation {a!r}; choose from {', '.join(ABLATIONS)}")
-        found = _select_pairs(discover_dataset(dataset), pairs, dataset)
+        found = _complete_pairs(
+            _select_pairs(discover_dataset(dataset, include_incomplete=True), pairs, dataset),
+            dataset)
         bar = Progress(TextColumn("{task.description:<40}"), BarColumn(),
                        TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
                        console=console, disable=quiet)
-        with bar:
+        with _output_folder(out), bar:
             task = bar.add_task("eval", total=1.0)
             results = run_report(
                 found, specs, out, ablations=names, overlays=overlays,
                 synthetic_seeds=list(range(synthetic)), held_out_models=held_out_models,
                 progress=lambda text, frac: bar.update(task, description=text[:40], completed=frac),
             )
-    except WoolviewError as exc:
-        _fail(str(exc))
     out_console.print(f"evaluated {len(found)} pairs; wrote {out}/ (results.csv, summary.md, plots)")
     for m, s in results["methods"].items():
         out_console.print(
             f"  {m:<28} moved median {s['moved_median_px']:6.1f} px  p90 {s['moved_p90_px']:6.1f} px"
             f"  all median {s['median_px']:5.1f} px  failed {s['failed']}"
         )
+    if all(s["failed"] >= s["pairs"] for s in results["methods"].values()):
+        _fail(f"no method succeeded on any of the {len(found)} pairs; the errors are in "
+              f"{out / 'results.csv'}")
 
 
 @app.command("train-dense")
@@ -217,7 +274,9 @@ def train_dense(
 ) -> None:
     """Train the dense-match classifier from the marker ground truth (thesis 4.7.1)."""
     held = [v.strip() for v in val_fleeces.split(",") if v.strip()] or None
-    try:
+    with _user_errors():
+        if out.is_dir():
+            raise WoolviewError(f"model file {out} is a folder; give a .npz file")
         from .training.dense import train_dense_model
 
         with _StageProgress(enabled=not quiet) as bar:
@@ -225,8 +284,6 @@ def train_dense(
                                         leave_one_out=leave_one_out,
                                         command=" ".join(["woolview", "train-dense", *sys.argv[2:]]),
                                         progress=bar)
-    except WoolviewError as exc:
-        _fail(str(exc))
     auc = metrics.get("validation", {}).get("auc", metrics.get("auc"))
     out_console.print(f"wrote {out} (held-out AUC {auc})")
     lofo = metrics.get("leave_one_fleece_out")
@@ -244,10 +301,10 @@ def markers_(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
 ) -> None:
     """Detect the coloured markers, pair them before->after and export the ground truth."""
-    from .io.dataset import discover_dataset
-    from .markers.export import FORMATS, export_markers
+    with _user_errors():
+        from .io.dataset import discover_dataset
+        from .markers.export import FORMATS, export_markers
 
-    try:
         wanted = [f.strip().lower() for f in formats.split(",") if f.strip()]
         bad = [f for f in wanted if f not in FORMATS]
         if bad or not wanted:
@@ -255,11 +312,9 @@ def markers_(
                                 f"{', '.join(FORMATS)}")
         found = _select_pairs(discover_dataset(dataset, include_incomplete=True), pairs, dataset)
         bar = _StageProgress(enabled=not quiet)
-        with bar:
+        with _output_folder(out), bar:
             summary = export_markers(found, out, formats=tuple(wanted), progress=bar,
                                      overlays=overlays)
-    except WoolviewError as exc:
-        _fail(str(exc))
     out_console.print(
         f"{summary['n_exported']} pairs exported ({summary['n_failed']} failed): "
         f"{summary['n_markers']} before markers, {summary['n_matched']} matched, "
@@ -267,6 +322,10 @@ def markers_(
     )
     for f in summary["failed"]:
         out_console.print(f"  failed {f['pair']}: {f['error']}")
+    if not summary["n_exported"]:
+        first = summary["failed"][0] if summary["failed"] else None
+        _fail(f"no pair could be exported ({summary['n_failed']} failed"
+              + (f"; {first['pair']}: {first['error']})" if first else ")"))
     out_console.print(f"wrote {out}/")
 
 
@@ -278,6 +337,18 @@ def _select_pairs(found: list, pairs: str, dataset: Path) -> list:
     if not chosen:
         raise WoolviewError(f"no pair of {dataset} matches {pairs!r}")
     return chosen
+
+
+def _complete_pairs(found: list, dataset: Path) -> list:
+    """The pairs with both photos; each one without is reported as skipped."""
+    complete = [p for p in found if p.complete]
+    for p in found:
+        if not p.complete:
+            missing = "before" if p.before is None else "after"
+            _warn(f"skipped {p.name}: its {missing} photo is missing")
+    if not complete:
+        raise WoolviewError(f"no pair of {dataset} has both a before and an after photo")
+    return complete
 
 
 def _split_specs(text: str) -> list[str]:
@@ -327,11 +398,18 @@ def main(argv: list[str] | None = None) -> None:
         from .app import main as app_main
 
         sys.exit(app_main(args[1:]))
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         app(args=argv, prog_name="woolview")
-    except KeyboardInterrupt:
-        console.print("[bold red]error:[/] interrupted")
-        sys.exit(130)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    """SIGTERM ends a command like Ctrl-C (files cleaned, folder marked), with exit code 143."""
+    global _interrupt_exit
+    _interrupt_exit = EXIT_TERMINATED
+    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

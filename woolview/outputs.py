@@ -1,27 +1,184 @@
-"""The output folder of a registration: the map contract files, pictures and a report.
+"""The output folder of a registration: the map contract files, pictures, a report
+and the manifest that says they belong together.
 
 ``save_result`` writes what ``woolview register`` promises (see the README):
 ``registration.npz`` and ``skirting_line.geojson`` (the contract), the overlay,
-matches, warped-after and removed pictures, and ``report.json``.
+matches, warped-after and removed pictures, ``report.json``, and last
+``manifest.json``: the size and SHA-256 of each of those files. ``load_result``
+reads a folder back and accepts it only when the manifest is there and every
+file matches it.
+
+Each file is written atomically, but a set of files cannot be, so a folder is
+marked while it is written:
+
+1. the folder is checked before any work (:func:`prepare_output_dir`): it is a
+   folder or can be made, it is writable, and no output would overwrite an input;
+2. ``INCOMPLETE.txt`` is written and an older ``manifest.json`` removed, so a
+   rerun that is killed half-way cannot leave an old manifest beside new files;
+3. temporaries of these files left by a killed run are removed;
+4. the files are written, the folder synced, ``manifest.json`` written;
+5. ``INCOMPLETE.txt`` is removed.
+
+A kill at any moment leaves either a complete folder or one that
+:func:`load_result` refuses (``INCOMPLETE.txt`` present or no manifest), and the
+next run cleans it. A folder written by a woolview without manifests reads as
+unverified. One writer per folder at a time.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from .core.atomic import atomic_save_npz, atomic_write_json
+from .core.atomic import atomic_save_npz, atomic_write_json, atomic_write_text
+from .core.errors import IncompleteResultError, OutputError
 from .core.types import ImagePair
 from .fitting import RegistrationResult
 from .io.images import save_image
 from .skirting import to_geojson
 from .viz import draw_matches, draw_overlay
 
-__all__ = ["CONTRACT_FILES", "load_registration_npz", "save_masks", "save_registration_npz",
-           "save_result"]
+__all__ = ["CONTRACT_FILES", "INCOMPLETE", "MANIFEST", "RESULT_FILES", "ResultFolder",
+           "clean_temporaries", "claimed_output_dir", "load_registration_npz", "load_result",
+           "prepare_output_dir", "save_masks", "save_registration_npz", "save_result",
+           "verify_result"]
 
 CONTRACT_FILES = ("registration.npz", "skirting_line.geojson")
+RESULT_FILES: dict[str, str] = {
+    "registration": "registration.npz",
+    "skirting_line": "skirting_line.geojson",
+    "overlay": "overlay.png",
+    "matches": "matches.png",
+    "warped_after": "warped_after.png",
+    "removed": "removed.png",
+    "report": "report.json",
+}
+"""The files of a register folder that the manifest covers, by short name."""
+MANIFEST = "manifest.json"
+INCOMPLETE = "INCOMPLETE.txt"
+MANIFEST_KIND = "woolview-register-result"
+MANIFEST_FORMAT = 1
+REGISTRATION_ARRAYS = ("map_x", "map_y", "removed", "before_mask", "after_mask")
+_OWN_NAMES = (*RESULT_FILES.values(), MANIFEST, INCOMPLETE)
+_PROBE_PREFIX = ".woolview-probe-"
+_INCOMPLETE_TEXT = (
+    "woolview register is writing this folder, or was interrupted while writing it:\n"
+    "its files may not belong together. Run woolview register again.\n"
+)
+
+
+# ---------------------------------------------------------------------------
+# the folder, before any work
+
+
+def prepare_output_dir(out_dir: str | Path, *, inputs: Sequence[str | Path | None] = (),
+                       names: Sequence[str] = _OWN_NAMES) -> Path:
+    """Check that ``out_dir`` can take the outputs, creating it if needed.
+
+    Parameters
+    ----------
+    out_dir : the output folder
+    inputs : paths of the inputs (photos); None entries are ignored
+    names : file names that will be written into ``out_dir``
+
+    Returns
+    -------
+    Path of the folder.
+
+    Raises
+    ------
+    OutputError
+        ``out_dir`` is a file or lies below one, cannot be created or written, or
+        one of ``names`` in it is one of ``inputs`` (the same file, by
+        :func:`os.path.samefile`: links included).
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"output folder {out} is a file; give a folder")
+    for name in names:
+        target = out / name
+        for source in inputs:
+            if source is not None and _same_file(target, Path(source)):
+                raise OutputError(f"writing {target} would overwrite the input {source}; "
+                                  "choose another output folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise OutputError(f"cannot create output folder {out}: part of its path is a file"
+                          ) from None
+    except OSError as exc:
+        raise OutputError(f"cannot create output folder {out}: {exc.strerror or exc}") from None
+    try:
+        fd, probe = tempfile.mkstemp(prefix=_PROBE_PREFIX, suffix=".tmp", dir=out)
+        try:
+            os.write(fd, b"probe")
+        finally:
+            os.close(fd)
+            os.unlink(probe)
+    except OSError as exc:
+        raise OutputError(f"output folder {out} is not writable: {exc.strerror or exc}") from None
+    return out
+
+
+@contextmanager
+def claimed_output_dir(out_dir: str | Path, *, inputs: Sequence[str | Path | None] = (),
+                       names: Sequence[str] = _OWN_NAMES) -> Iterator[Path]:
+    """:func:`prepare_output_dir`, and remove the folder again if it did not exist,
+    the work inside the ``with`` fails and nothing was written into it."""
+    out = Path(out_dir)
+    existed = out.exists()
+    path = prepare_output_dir(out, inputs=inputs, names=names)
+    try:
+        yield path
+    except BaseException:
+        if not existed:
+            try:
+                path.rmdir()  # only succeeds while it is empty
+            except OSError:
+                pass
+        raise
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def clean_temporaries(out_dir: str | Path, names: Sequence[str] = _OWN_NAMES) -> list[Path]:
+    """Remove the temporaries of our files (``.<name>.*.tmp``, as the atomic writes
+    make them) and writability probes that a killed run left in ``out_dir``.
+
+    Returns
+    -------
+    The paths removed.
+    """
+    out = Path(out_dir)
+    removed = []
+    patterns = [f".{name}.*.tmp" for name in names] + [f"{_PROBE_PREFIX}*.tmp"]
+    for pattern in patterns:
+        for p in out.glob(pattern):
+            try:
+                p.unlink()
+                removed.append(p)
+            except FileNotFoundError:
+                pass
+    return removed
+
+
+# ---------------------------------------------------------------------------
+# writing
 
 
 def save_registration_npz(path: str | Path, result: RegistrationResult) -> None:
@@ -38,8 +195,12 @@ def save_registration_npz(path: str | Path, result: RegistrationResult) -> None:
 
 
 def load_registration_npz(path: str | Path) -> dict[str, np.ndarray]:
-    """Arrays of a ``registration.npz``."""
-    with np.load(path) as data:
+    """Arrays of a single ``registration.npz`` file (as the app exports it alone).
+
+    A register folder is read with :func:`load_result`, which checks that the
+    file belongs with the rest of the folder.
+    """
+    with np.load(path, allow_pickle=False) as data:
         return {k: data[k] for k in data.files}
 
 
@@ -50,27 +211,26 @@ def save_result(
     *,
     extra_report: dict | None = None,
 ) -> dict[str, Path]:
-    """Write every output of a registration into ``out_dir``.
+    """Write every output of a registration into ``out_dir``, then its manifest.
 
-    Files: ``registration.npz``, ``skirting_line.geojson``, ``overlay.png``,
-    ``matches.png``, ``warped_after.png``, ``removed.png``, ``report.json``.
-    Each file is written atomically.
+    Files: :data:`RESULT_FILES`, then ``manifest.json``. While they are written
+    ``INCOMPLETE.txt`` marks the folder (see the module docstring).
 
     Returns
     -------
-    dict mapping a short name to the written path.
+    dict mapping a short name to the written path (the manifest not included).
+
+    Raises
+    ------
+    OutputError
+        The folder cannot be written, or an output would overwrite one of the
+        pair's photos.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {
-        "registration": out / "registration.npz",
-        "skirting_line": out / "skirting_line.geojson",
-        "overlay": out / "overlay.png",
-        "matches": out / "matches.png",
-        "warped_after": out / "warped_after.png",
-        "removed": out / "removed.png",
-        "report": out / "report.json",
-    }
+    out = prepare_output_dir(out_dir, inputs=(pair.before_path, pair.after_path))
+    atomic_write_text(out / INCOMPLETE, _INCOMPLETE_TEXT)
+    _unlink(out / MANIFEST)
+    clean_temporaries(out)
+    paths = {key: out / name for key, name in RESULT_FILES.items()}
     save_registration_npz(paths["registration"], result)
     atomic_write_json(
         paths["skirting_line"],
@@ -95,7 +255,58 @@ def save_result(
     if extra_report:
         report.update(extra_report)
     atomic_write_json(paths["report"], report)
+    _sync_dir(out)  # the files' renames are durable before the manifest names them
+    atomic_write_json(out / MANIFEST, {
+        "kind": MANIFEST_KIND,
+        "format": MANIFEST_FORMAT,
+        "woolview": _version(),
+        "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "pair": result.name,
+        "preset": result.config.preset,
+        "files": {p.name: _fingerprint(p) for p in paths.values()},
+    })
+    _sync_dir(out)
+    _unlink(out / INCOMPLETE)
     return paths
+
+
+def _fingerprint(path: Path) -> dict[str, Any]:
+    digest = hashlib.sha256()
+    size = 0
+    with open(path, "rb") as fh:
+        while chunk := fh.read(1 << 20):
+            digest.update(chunk)
+            size += len(chunk)
+    return {"bytes": size, "sha256": digest.hexdigest()}
+
+
+def _unlink(path: Path) -> None:
+    try:
+        path.unlink()
+    except FileNotFoundError:
+        pass
+
+
+def _sync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("woolview")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def save_masks(out_dir: str | Path, result: RegistrationResult) -> dict[str, Path]:
@@ -110,3 +321,116 @@ def save_masks(out_dir: str | Path, result: RegistrationResult) -> dict[str, Pat
     return paths
 
 
+# ---------------------------------------------------------------------------
+# reading
+
+
+@dataclass
+class ResultFolder:
+    """A register folder that :func:`load_result` verified.
+
+    Attributes
+    ----------
+    folder : Path
+    manifest : dict
+        ``manifest.json``: the files with their size and SHA-256, the pair, the preset.
+    paths : dict of short name (see :data:`RESULT_FILES`) to path
+    arrays : dict of str to ndarray
+        ``registration.npz``: ``map_x``, ``map_y`` (H, W) float32, ``removed``,
+        ``before_mask``, ``after_mask`` (H, W) uint8.
+    report : dict
+        ``report.json``.
+    skirting_line : dict
+        ``skirting_line.geojson`` as GeoJSON.
+    """
+
+    folder: Path
+    manifest: dict[str, Any]
+    paths: dict[str, Path]
+    arrays: dict[str, np.ndarray]
+    report: dict[str, Any]
+    skirting_line: dict[str, Any]
+
+
+def verify_result(folder: str | Path) -> dict[str, Any]:
+    """Check a register folder against its manifest without loading it.
+
+    Returns
+    -------
+    The manifest.
+
+    Raises
+    ------
+    IncompleteResultError
+        The folder is missing, marked incomplete, has no (readable) manifest, or
+        a file is missing or differs from the manifest.
+    """
+    out = Path(folder)
+    if not out.is_dir():
+        raise IncompleteResultError(f"result folder not found: {out}")
+    if (out / INCOMPLETE).exists():
+        raise IncompleteResultError(
+            f"{out} is incomplete: woolview register was interrupted while writing it "
+            f"({INCOMPLETE}); run it again")
+    manifest_path = out / MANIFEST
+    if not manifest_path.is_file():
+        if any((out / name).exists() for name in RESULT_FILES.values()):
+            raise IncompleteResultError(
+                f"{out} is unverified: it has no {MANIFEST} (written by an older woolview, "
+                "or interrupted); run woolview register again")
+        raise IncompleteResultError(f"{out} holds no woolview register result")
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        raise IncompleteResultError(f"{out}: its {MANIFEST} is damaged; run woolview "
+                                    "register again") from None
+    if not isinstance(manifest, dict) or manifest.get("kind") != MANIFEST_KIND:
+        raise IncompleteResultError(f"{out}: {MANIFEST} is not a woolview register manifest")
+    fmt = manifest.get("format")
+    if type(fmt) is not int or fmt > MANIFEST_FORMAT:
+        raise IncompleteResultError(f"{out}: {MANIFEST} has format {fmt!r}, which this "
+                                    f"woolview does not read (up to {MANIFEST_FORMAT})")
+    files = manifest.get("files")
+    if not isinstance(files, dict) or set(files) != set(RESULT_FILES.values()):
+        raise IncompleteResultError(f"{out}: {MANIFEST} does not list the register files")
+    for name, expected in files.items():
+        path = out / name
+        if not path.is_file():
+            raise IncompleteResultError(f"{out} is incomplete: {name} is missing")
+        if not isinstance(expected, dict) or _fingerprint(path) != {
+                "bytes": expected.get("bytes"), "sha256": expected.get("sha256")}:
+            raise IncompleteResultError(
+                f"{out} is inconsistent: {name} differs from the one its {MANIFEST} lists "
+                "(changed or replaced after the run); run woolview register again")
+    return manifest
+
+
+def load_result(folder: str | Path) -> ResultFolder:
+    """Read a register folder, verified against its manifest.
+
+    Raises
+    ------
+    IncompleteResultError
+        See :func:`verify_result`; also when the verified files do not agree
+        (arrays missing or of different shapes, a size other than the report's).
+    """
+    out = Path(folder)
+    manifest = verify_result(out)
+    paths = {key: out / name for key, name in RESULT_FILES.items()}
+    try:
+        arrays = load_registration_npz(paths["registration"])
+        report = json.loads(paths["report"].read_text(encoding="utf-8"))
+        line = json.loads(paths["skirting_line"].read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise IncompleteResultError(f"{out} is damaged: {exc}") from None
+    missing = [k for k in REGISTRATION_ARRAYS if k not in arrays]
+    if missing:
+        raise IncompleteResultError(f"{out}: registration.npz lacks {', '.join(missing)}")
+    shapes = {arrays[k].shape for k in REGISTRATION_ARRAYS}
+    inputs = report.get("inputs") if isinstance(report, dict) else None
+    size = (inputs.get("height"), inputs.get("width")) if isinstance(inputs, dict) else None
+    if len(shapes) != 1 or shapes != {size}:
+        raise IncompleteResultError(
+            f"{out} is inconsistent: registration.npz arrays {sorted(shapes)} do not match the "
+            f"report's image size {size}")
+    return ResultFolder(out, manifest, paths, arrays, report, line)

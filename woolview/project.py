@@ -14,7 +14,7 @@ documents are migrated with weight 1).
 
 Layout (``schema`` 2)::
 
-    {"schema": 1, "kind": "woolview-project", "saved": ISO time, "name": str,
+    {"schema": 2, "kind": "woolview-project", "saved": ISO time, "name": str,
      "images": {"before": {"path": rel, "absolute": abs}, "after": {...},
                 "before_markers": {...} | null, "after_markers": {...} | null},
      "config": RegistrationConfig,
@@ -25,25 +25,36 @@ Layout (``schema`` 2)::
 
 Paths are stored relative to the project's folder (so a project moves with its
 images) and absolute (so it still opens when moved alone).
+
+Reading validates the whole document against a schema (:class:`ProjectDocument`)
+before anything is built from it: every field's type (no number where a path
+belongs, no ``true`` for a schema version), finite coordinates within
+:data:`MAX_COORDINATE` px, origins, flags and weights of every correspondence,
+marker pairs that name existing markers once each, and the file's size
+(:data:`MAX_PROJECT_BYTES`) and nesting depth (:data:`MAX_DEPTH`). Whatever is
+wrong comes out as one :class:`ProjectError` naming the field.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
-from pydantic import ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .core.atomic import atomic_write_json
-from .core.config import RegistrationConfig, preset
+from .core.config import MAX_ORIGIN_WEIGHT, RegistrationConfig, preset
 from .core.errors import ImageLoadError, WoolviewError
 from .core.tables import MATCH_COLUMNS, MarkerTable, MatchTable
+from .core.types import ORIGINS
 
 SCHEMA = 2
 """Version of the project layout this module writes."""
@@ -53,8 +64,219 @@ SUFFIX = ".woolview"
 AUTOSAVE_SUFFIX = ".autosave"
 
 
+MAX_PROJECT_BYTES = 512 << 20
+"""Largest project file read (a million correspondences take about 100 MB)."""
+MAX_DEPTH = 32
+"""Deepest nesting of lists and objects read (a project's own layout is 4 deep)."""
+MAX_COORDINATE = 1e7
+"""Largest magnitude of a correspondence or marker coordinate, px."""
+
+
 class ProjectError(WoolviewError):
     """A project file cannot be read: corrupt, not a project, or from a newer woolview."""
+
+
+# ---------------------------------------------------------------------------
+# the document schema
+
+
+class _Strict(BaseModel):
+    # strict: no "5" for 5, no true for 1, no number for a path; unknown keys are
+    # ignored (a later schema may add some without breaking older readers)
+    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="ignore")
+
+
+class ImageEntry(_Strict):
+    """Where an image lies: relative to the project's folder and/or absolute."""
+
+    path: str | None = None
+    absolute: str | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_path(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            return {"path": value}
+        if not isinstance(value, dict):
+            raise ValueError(f"must be a path or an object with 'path' and 'absolute', "
+                             f"got {_kind(value)}")
+        return value
+
+    @model_validator(mode="after")
+    def _has_a_path(self) -> "ImageEntry":
+        if not self.path and not self.absolute:
+            raise ValueError("has no path")
+        return self
+
+
+class ImagesDoc(_Strict):
+    before: ImageEntry
+    after: ImageEntry
+    before_markers: ImageEntry | None = None
+    after_markers: ImageEntry | None = None
+
+
+def _coordinate(value: Any, where: str) -> float:
+    if type(value) not in (int, float) or not math.isfinite(value) or abs(value) > MAX_COORDINATE:
+        raise ValueError(f"{where} must be a finite coordinate within {MAX_COORDINATE:g} px, "
+                         f"got {_short(value)}")
+    return float(value)
+
+
+def _check_match_row(row: Any, i: int, col: dict[str, int]) -> None:
+    if not isinstance(row, list) or len(row) != len(col):
+        raise ValueError(f"rows[{i}] must be a list of {len(col)} values, got {_short(row)}")
+    for name in ("before_x", "before_y", "after_x", "after_y"):
+        _coordinate(row[col[name]], f"rows[{i}] {name}")
+    score = row[col["score"]]
+    if score is not None and (type(score) not in (int, float) or not math.isfinite(score)):
+        raise ValueError(f"rows[{i}] score must be a finite number or null, got {_short(score)}")
+    if row[col["origin"]] not in ORIGINS:
+        raise ValueError(f"rows[{i}] origin must be one of {', '.join(ORIGINS)}, "
+                         f"got {_short(row[col['origin']])}")
+    for name in ("active", "kept", "edited"):
+        if type(row[col[name]]) is not bool:
+            raise ValueError(f"rows[{i}] {name} must be true or false, got {_short(row[col[name]])}")
+    weight = row[col["weight"]]
+    if type(weight) not in (int, float) or not 0 <= weight <= MAX_ORIGIN_WEIGHT:
+        raise ValueError(f"rows[{i}] weight must be a number in [0, {MAX_ORIGIN_WEIGHT:g}], "
+                         f"got {_short(weight)}")
+
+
+class MatchesDoc(_Strict):
+    """``{"columns": [...], "rows": [[...], ...]}`` (:data:`MATCH_COLUMNS`, any order)."""
+
+    columns: list[str] = Field(default_factory=lambda: list(MATCH_COLUMNS))
+    rows: list[Any] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _rows_fit_columns(self) -> "MatchesDoc":
+        missing = [c for c in MATCH_COLUMNS if c not in self.columns]
+        if missing:
+            raise ValueError(f"columns lack {', '.join(missing)}")
+        if len(set(self.columns)) != len(self.columns):
+            raise ValueError("columns name a column twice")
+        col = {c: k for k, c in enumerate(self.columns)}
+        for i, row in enumerate(self.rows):
+            _check_match_row(row, i, col)
+        return self
+
+
+def _check_marker(row: Any, side: str, i: int) -> None:
+    if not isinstance(row, list) or len(row) != 3:
+        raise ValueError(f"{side}[{i}] must be [x, y, colour], got {_short(row)}")
+    _coordinate(row[0], f"{side}[{i}] x")
+    _coordinate(row[1], f"{side}[{i}] y")
+    if not isinstance(row[2], str):
+        raise ValueError(f"{side}[{i}] colour must be text, got {_short(row[2])}")
+
+
+class MarkersDoc(_Strict):
+    """Markers of both photos, ``[x, y, colour]`` each, and ``[before, after]`` index pairs."""
+
+    before: list[Any] = Field(default_factory=list)
+    after: list[Any] = Field(default_factory=list)
+    pairs: list[list[int]] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _pairs_in_range(self) -> "MarkersDoc":
+        for side, rows in (("before", self.before), ("after", self.after)):
+            for i, row in enumerate(rows):
+                _check_marker(row, side, i)
+        seen_b: set[int] = set()
+        seen_a: set[int] = set()
+        for k, pair in enumerate(self.pairs):
+            if len(pair) != 2:
+                raise ValueError(f"pairs[{k}] must be [before index, after index], got {pair}")
+            i, j = pair
+            if not 0 <= i < len(self.before) or not 0 <= j < len(self.after):
+                raise ValueError(f"pairs[{k}] = [{i}, {j}] names a marker that does not exist "
+                                 f"({len(self.before)} before, {len(self.after)} after)")
+            if i in seen_b or j in seen_a:
+                raise ValueError(f"pairs[{k}] = [{i}, {j}] pairs a marker twice")
+            seen_b.add(i)
+            seen_a.add(j)
+        return self
+
+
+class ProjectDocument(_Strict):
+    """A project file (schema :data:`SCHEMA`, after migration), as read."""
+
+    schema_: int = Field(alias="schema")
+    kind: Literal["woolview-project"] = KIND
+    name: str | None = None
+    images: ImagesDoc
+    config: dict[str, Any] | None = None
+    matches: MatchesDoc | None = None
+    markers: MarkersDoc | None = None
+    summary: dict[str, Any] | None = None
+    ui: dict[str, Any] | None = None
+    autosave_of: str | None = None
+
+    @field_validator("autosave_of")
+    @classmethod
+    def _a_path(cls, value: str | None) -> str | None:
+        return value or None
+
+
+def _kind(value: Any) -> str:
+    return "null" if value is None else {bool: "true/false", int: "a number", float: "a number",
+                                         str: "text", list: "a list", dict: "an object"}.get(
+        type(value), type(value).__name__)
+
+
+def _short(value: Any) -> str:
+    text = json.dumps(value, allow_nan=True, default=str) if not isinstance(value, float) else (
+        repr(value) if math.isfinite(value) else str(value).replace("nan", "NaN"))
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _depth(obj: Any) -> int:
+    """Nesting depth of lists and objects, without recursion."""
+    deepest, stack = 0, [(obj, 1)]
+    while stack:
+        node, d = stack.pop()
+        if isinstance(node, dict):
+            children = node.values()
+        elif isinstance(node, list):
+            children = node
+        else:
+            continue
+        deepest = max(deepest, d)
+        if deepest > MAX_DEPTH:
+            break
+        stack.extend((c, d + 1) for c in children if isinstance(c, (dict, list)))
+    return deepest
+
+
+def _validation_message(exc: ValidationError, source: str) -> str:
+    first = exc.errors()[0]
+    loc = [str(x) for x in first["loc"]]
+    where = ".".join(loc).replace("schema_", "schema")
+    msg = re.sub(r" or instance of \w+", "", str(first["msg"]).removeprefix("Value error, "))
+    if first["type"] == "missing":
+        return f"{source} is damaged: the entry {where!r} is missing"
+    if first["type"] not in ("value_error", "assertion_error") and "input" in first:
+        msg += f", got {_short(first['input'])}"
+    return f"{source} is damaged: {where}: {msg}" if where else f"{source} is damaged: {msg}"
+
+
+def validate_document(doc: Any, source: str = "project") -> ProjectDocument:
+    """Check a (migrated) project document against the schema.
+
+    Raises
+    ------
+    ProjectError
+        One line naming the first field that is wrong.
+    """
+    if not isinstance(doc, dict):
+        raise ProjectError(f"{source} is not a woolview project (not a JSON object)")
+    if _depth(doc) > MAX_DEPTH:
+        raise ProjectError(f"{source} is damaged: nested more than {MAX_DEPTH} levels deep")
+    try:
+        return ProjectDocument.model_validate(doc)
+    except ValidationError as exc:
+        raise ProjectError(_validation_message(exc, source)) from None
 
 
 def _v1_to_v2(doc: dict[str, Any]) -> dict[str, Any]:
@@ -121,30 +343,35 @@ class Project:
     def from_json(cls, doc: dict[str, Any], folder: Path | None = None,
                   source: str = "project") -> "Project":
         """A project from its document (already migrated to :data:`SCHEMA`)."""
+        parsed = validate_document(doc, source)
+        images = parsed.images
+        before = _resolve_entry(images.before, folder)
+        after = _resolve_entry(images.after, folder)
+        marker_images = None
+        if images.before_markers and images.after_markers:
+            marker_images = {"before_markers": _resolve_entry(images.before_markers, folder),
+                             "after_markers": _resolve_entry(images.after_markers, folder)}
         try:
-            images = doc["images"]
-            before = _resolve_entry(images["before"], folder)
-            after = _resolve_entry(images["after"], folder)
-            marker_images = None
-            if images.get("before_markers") and images.get("after_markers"):
-                marker_images = {k: _resolve_entry(images[k], folder)
-                                 for k in ("before_markers", "after_markers")}
-            config = RegistrationConfig.model_validate(doc.get("config") or {})
-            matches = MatchTable.from_json(doc.get("matches") or {})
-            markers = None if not doc.get("markers") else MarkerTable.from_json(doc["markers"])
+            config = RegistrationConfig.model_validate(parsed.config or {})
         except ValidationError as exc:
             first = exc.errors()[0]
             where = ".".join(str(x) for x in first["loc"])
+            msg = str(first["msg"]).removeprefix("Value error, ")
             raise ProjectError(
-                f"{source}: its configuration is invalid ({where}: {first['msg']})"
+                f"{source}: its configuration is invalid ({where}: {msg})"
             ) from None
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
-            raise ProjectError(f"{source} is damaged: {_describe(exc)}") from None
-        autosave_of = doc.get("autosave_of")
+        try:
+            matches = MatchTable.from_json(
+                parsed.matches.model_dump() if parsed.matches else {})
+            markers = None if not parsed.markers else MarkerTable.from_json(
+                parsed.markers.model_dump())
+        except (TypeError, ValueError, IndexError) as exc:  # the schema should catch all
+            raise ProjectError(f"{source} is damaged: {exc}") from None
+        autosave_of = parsed.autosave_of
         return cls(
-            before=before, after=after, name=str(doc.get("name") or before.stem),
+            before=before, after=after, name=parsed.name or before.stem,
             config=config, matches=matches, markers=markers, marker_images=marker_images,
-            summary=doc.get("summary"), ui=dict(doc.get("ui") or {}),
+            summary=parsed.summary, ui=dict(parsed.ui or {}),
             autosave_of=Path(autosave_of) if autosave_of else None,
         )
 
@@ -158,12 +385,6 @@ class Project:
         return out
 
 
-def _describe(exc: Exception) -> str:
-    if isinstance(exc, KeyError):
-        return f"the entry {exc.args[0]!r} is missing"
-    return str(exc) or type(exc).__name__
-
-
 def _path_entry(path: Path, folder: Path | None) -> dict[str, str]:
     absolute = Path(os.path.abspath(path))
     entry = {"absolute": absolute.as_posix()}
@@ -175,10 +396,8 @@ def _path_entry(path: Path, folder: Path | None) -> dict[str, str]:
     return entry
 
 
-def _resolve_entry(entry: Any, folder: Path | None) -> Path:
-    if isinstance(entry, str):
-        entry = {"path": entry}
-    rel, absolute = entry.get("path"), entry.get("absolute")
+def _resolve_entry(entry: ImageEntry, folder: Path | None) -> Path:
+    rel, absolute = entry.path, entry.absolute
     candidates = []
     if rel is not None:
         candidates.append(Path(rel) if folder is None else Path(folder) / rel)
@@ -219,9 +438,12 @@ def _jsonable(obj: Any) -> Any:
 
 def migrate(doc: dict[str, Any], source: str = "project") -> dict[str, Any]:
     """Bring a project document of any known schema up to :data:`SCHEMA`."""
-    version = doc.get("schema")
-    if not isinstance(version, int):
+    if "schema" not in doc:
         raise ProjectError(f"{source} has no schema version; it is not a woolview project")
+    version = doc["schema"]
+    if type(version) is not int:  # not bool either: ``true`` is no version
+        raise ProjectError(f"{source} is damaged: its schema version must be a whole number, "
+                           f"got {_short(version)}")
     if version > SCHEMA:
         raise ProjectError(
             f"{source} was written by a newer woolview (project schema {version}; "
@@ -241,7 +463,12 @@ def read_document(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.exists():
         raise ProjectError(f"project file not found: {path}")
+    if path.is_dir():
+        raise ProjectError(f"{path} is a folder, not a project file")
     try:
+        if path.stat().st_size > MAX_PROJECT_BYTES:
+            raise ProjectError(f"project file {path.name} is larger than "
+                               f"{MAX_PROJECT_BYTES >> 20} MB; it is not a woolview project")
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError:
         raise ProjectError(f"{path.name} is not a woolview project (not a text file)") from None
@@ -256,6 +483,9 @@ def read_document(path: str | Path) -> dict[str, Any]:
             f"project file {path.name} is damaged (invalid JSON at line {exc.lineno}, "
             f"column {exc.colno}); an autosave copy may still be available"
         ) from None
+    except RecursionError:
+        raise ProjectError(f"project file {path.name} is damaged: nested more than "
+                           f"{MAX_DEPTH} levels deep") from None
     if not isinstance(doc, dict) or doc.get("kind", KIND) != KIND:
         raise ProjectError(f"{path.name} is not a woolview project")
     return migrate(doc, source=f"project file {path.name}")

@@ -1,4 +1,10 @@
-"""Registration configuration: one pydantic model per stage, plus named presets."""
+"""Registration configuration: one pydantic model per stage, plus named presets.
+
+Every number is validated where it is declared: floats must be finite (no NaN or
+infinity, from Python or from a JSON ``Infinity``), integers fit the C ints the
+OpenCV calls take, and the weights of the deformation stay in a range where
+its linear systems stay well-posed.
+"""
 
 from __future__ import annotations
 
@@ -19,8 +25,19 @@ from pydantic import (
 from .errors import ConfigError
 
 
+INT32_MAX = 2**31 - 1
+"""Largest seed (and count) accepted: OpenCV's ``setRNGSeed`` and detectors take a C int."""
+MAX_HANDLE_WEIGHT = 1e6
+"""Largest ARAP soft-handle weight ``mu``. With origin and row weights of at most
+:data:`MAX_ORIGIN_WEIGHT`, the strongest handle term is below 1e12 times the
+rigidity term, where the sparse factorisation stays non-singular in float64
+(1e308 overflowed to a singular factor)."""
+MAX_ORIGIN_WEIGHT = 1e3
+"""Largest weight of a correspondence origin (``deform.origin_weights``)."""
+
+
 class _Stage(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 class SegmentConfig(_Stage):
@@ -31,9 +48,12 @@ class SegmentConfig(_Stage):
 class FeatureConfig(_Stage):
     detector: Literal["sift", "kaze", "akaze", "orb", "brisk"] = "sift"
     detect_size: int = Field(
-        1280, ge=0, description="detect on the image resized to this long side, px (0: native)"
+        1280, ge=0, le=65536,
+        description="detect on the image resized to this long side, px (0: native)"
     )
-    max_features: int = Field(0, ge=0, description="strongest keypoints kept per image (0: all)")
+    max_features: int = Field(
+        0, ge=0, le=10_000_000, description="strongest keypoints kept per image (0: all)"
+    )
     ratio: float = Field(0.8, gt=0.0, le=1.0, description="Lowe ratio")
     mutual: bool = False
 
@@ -44,20 +64,24 @@ class FilterConfig(_Stage):
     tau: float = Field(0.5, gt=0.0, description="ARAP filter residual threshold (eq. 3.2)")
     ransac_model: Literal["affine", "similarity"] = "affine"
     ransac_threshold: float = Field(8.0, gt=0.0, description="RANSAC reprojection px")
-    min_matches: int = Field(10, ge=3, description="fewer kept matches is an error")
+    min_matches: int = Field(10, ge=3, le=INT32_MAX, description="fewer kept matches is an error")
 
 
 class DeformConfig(_Stage):
     method: Literal["none", "rigid", "similarity", "affine", "tps", "arap", "ed"] = "arap"
     mesh_spacing: int = Field(16, ge=4, le=256, description="ARAP mesh lattice px")
-    handle_weight: float = Field(10.0, gt=0.0, description="ARAP soft-handle weight")
+    handle_weight: float = Field(
+        10.0, gt=0.0, le=MAX_HANDLE_WEIGHT, description="ARAP soft-handle weight"
+    )
     allow_scale: bool = Field(False, description="ARAP cells may scale (as-similar-as-possible)")
     iterations: int = Field(100, ge=1, le=1000, description="max local-global / Gauss-Newton iterations")
     tol: float = Field(0.02, gt=0.0, description="ARAP stop: largest vertex step, px")
-    tps_smoothing: float = Field(10.0, ge=0.0)
-    ed_node_spacing: float = Field(60.0, gt=1.0)
-    ed_w_rot: float = Field(10.0, ge=0.0)
-    ed_w_reg: float = Field(1.0, ge=0.0)
+    tps_smoothing: float = Field(10.0, ge=0.0, le=1e12)
+    ed_node_spacing: float = Field(
+        60.0, gt=1.0, le=2048.0, description="Embedded Deformation node grid pitch, px"
+    )
+    ed_w_rot: float = Field(10.0, ge=0.0, le=1e12)
+    ed_w_reg: float = Field(1.0, ge=0.0, le=1e12)
     origin_weights: dict[Literal["sparse", "dense", "physics", "manual"], float] = Field(
         default_factory=lambda: {"sparse": 1.0, "dense": 1.0, "physics": 1.0, "manual": 1.0},
         description="weight of a correspondence by its origin, multiplying its own weight",
@@ -66,9 +90,11 @@ class DeformConfig(_Stage):
     @field_validator("origin_weights")
     @classmethod
     def _finite_weights(cls, v: dict[str, float]) -> dict[str, float]:
-        bad = {k: w for k, w in v.items() if not (math.isfinite(w) and w >= 0)}
+        bad = {k: w for k, w in v.items()
+               if not (math.isfinite(w) and 0 <= w <= MAX_ORIGIN_WEIGHT)}
         if bad:
-            raise ValueError(f"origin weights must be finite and non-negative, got {bad}")
+            raise ValueError(f"origin weights must be finite, in [0, {MAX_ORIGIN_WEIGHT:g}], "
+                             f"got {bad}")
         return {"sparse": 1.0, "dense": 1.0, "physics": 1.0, "manual": 1.0, **v}
 
 
@@ -94,9 +120,10 @@ class DenseConfig(_Stage):
     candidates: int = Field(3, ge=1, le=16, description="best window positions kept per point")
     k: int = Field(5, ge=2, le=32, description="inlier neighbours of the geometric input (eq. 4.3)")
     threshold: float = Field(0.75, gt=0.0, lt=1.0, description="MLP inlier probability to accept")
-    batch_size: int = Field(300, ge=1, description="grid points classified per growth step")
+    batch_size: int = Field(300, ge=1, le=10_000_000,
+                            description="grid points classified per growth step")
     refit_every: int = Field(
-        400, ge=0, description="with predict='deformation': re-fit the deformation after this "
+        400, ge=0, le=INT32_MAX, description="with predict='deformation': re-fit the deformation after this "
         "many accepted matches (0: only at the end)"
     )
     retries: int = Field(
@@ -111,7 +138,7 @@ class DenseConfig(_Stage):
         "(re-fitted every refit_every accepted matches)"
     )
     max_points: int = Field(
-        20000, ge=1, description="grid points at most (the grid is thinned above it)"
+        20000, ge=1, le=10_000_000, description="grid points at most (the grid is thinned above it)"
     )
     min_edge_distance: float = Field(
         0.0, ge=0.0, description="drop candidates closer than this to the after-fleece border"
@@ -122,7 +149,7 @@ class DenseConfig(_Stage):
     )
     post_filter_k: int = Field(8, ge=2, le=64, description="graph neighbours of that filter")
     filter_every: int = Field(
-        0, ge=0, description="also run that filter during the growth after this many accepted "
+        0, ge=0, le=INT32_MAX, description="also run that filter during the growth after this many accepted "
         "matches, so that pruned ones stop serving as neighbours (0: only at the end)"
     )
     seed_rounds: int = Field(
@@ -151,9 +178,9 @@ class DenseConfig(_Stage):
 
 
 class SkirtingConfig(_Stage):
-    min_area: int = Field(200, ge=0, description="smallest removed region kept, px")
-    smooth_radius: int = Field(3, ge=0)
-    edge_margin: float = Field(2.0, ge=0.0)
+    min_area: int = Field(200, ge=0, le=INT32_MAX, description="smallest removed region kept, px")
+    smooth_radius: int = Field(3, ge=0, le=256, description="smoothing of the removed mask, px")
+    edge_margin: float = Field(2.0, ge=0.0, le=1000.0, description="px")
 
 
 class RegistrationConfig(_Stage):
@@ -167,7 +194,9 @@ class RegistrationConfig(_Stage):
     skirting: SkirtingConfig = SkirtingConfig()
     densify: bool = Field(False, description="grow dense matches to the edge (thesis ch. 4)")
     dense: DenseConfig = DenseConfig()
-    seed: int = 0
+    seed: int = Field(
+        0, ge=0, le=INT32_MAX, description="seeds FLANN, RANSAC and TPS thinning (a C int)"
+    )
 
     @model_validator(mode="after")
     def _dense_needs_a_model(self) -> "RegistrationConfig":
@@ -256,12 +285,19 @@ def as_config(config: RegistrationConfig | str | None, default: str = "sparse"
 def load_config(path: str | Path) -> RegistrationConfig:
     """Read a configuration JSON file (as written by :meth:`RegistrationConfig.to_json`)."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"configuration file {path} is a folder; give a .json file")
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"configuration file not found: {path}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"configuration file {path} is not valid JSON: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"configuration file {path} is nested too deeply") from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read configuration file {path}: "
+                          f"{exc.strerror or exc}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"configuration file {path} must hold a JSON object")
     return _validate(data)

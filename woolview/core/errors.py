@@ -31,6 +31,15 @@ class DatasetError(WoolviewError):
     """A dataset folder does not follow the expected layout."""
 
 
+class OutputError(WoolviewError):
+    """An output folder cannot take the results: it is a file, not writable, or an
+    output would overwrite one of the inputs."""
+
+
+class IncompleteResultError(WoolviewError):
+    """A result folder is incomplete, damaged or unverified (no manifest, a file
+    missing or changed since it was written)."""
+
 class Cancelled(Exception):
     """The run was cancelled by the caller.
 
@@ -38,3 +47,4 @@ class Cancelled(Exception):
     a failing pair and goes on (evaluation, training, batch) lets it through and
     the whole run stops.
     """
+

@@ -105,7 +105,29 @@ def _read(path: Path) -> MLPWeights:
     if not isinstance(meta, dict):
         raise ConfigError(f"dense model {path}: its metadata is not a JSON object")
     _check_shapes(path, layers, mean, std)
+    _check_meta(path, meta, len(mean))
     return MLPWeights(layers, mean, std, meta)
+
+
+def _check_meta(path: Path, meta: dict[str, Any], n_inputs: int) -> None:
+    """The metadata must say what the inputs mean: ``k`` (required, ``n_inputs == k + 1``),
+    and where present ``residual_scale`` (> 0), ``trim`` (>= 0), ``bin_size`` (>= 2)."""
+    k = meta.get("k")
+    if type(k) is not int:
+        raise ConfigError(f"dense model {path}: its metadata does not say how many neighbours "
+                          "(k) its inputs use; train it again with woolview train-dense")
+    if k < 2 or n_inputs != k + 1:
+        raise ConfigError(f"dense model {path}: its metadata says k={k}, but the model takes "
+                          f"{n_inputs} inputs (k + 1 expected)")
+    scale = meta.get("residual_scale", 1.0)
+    if type(scale) not in (int, float) or not (np.isfinite(scale) and scale > 0):
+        raise ConfigError(f"dense model {path}: residual_scale must be a positive number, "
+                          f"got {scale!r}")
+    for key, low in (("trim", 0), ("bin_size", 2)):
+        value = meta.get(key, low)
+        if type(value) is not int or value < low:
+            raise ConfigError(f"dense model {path}: {key} must be a whole number >= {low}, "
+                              f"got {value!r}")
 
 
 def _check_shapes(path: Path, layers: list[tuple[np.ndarray, np.ndarray]], mean: np.ndarray,

@@ -17,6 +17,15 @@ rails are lit by the same warm light but are far less saturated than wool
 (saturation about 0.45 against about 0.7 at a quarter resolution), so an Otsu
 cut on the candidates' saturation, held within a band relative to their
 median, removes them.
+
+Photos without colour
+    A grey photo (a 2-D array, or RGB with equal channels, as a grey file
+    loads) or one with almost no colour has no saturation to cut on: its fleece
+    is found by brightness alone on the dark background, as for a 2-D array
+    (bars are then only excluded by being separate from the fleece). On the
+    shared rig photos turned grey this gives the colour mask back (IoU 0.94 to
+    0.999); a local-contrast (texture) cut in place of the saturation cut was
+    tried and did worse (IoU 0.87 to 0.97), as wool in shadow is smooth too.
 """
 
 from __future__ import annotations
@@ -24,7 +33,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from woolview.core.errors import EmptyMaskError
+from woolview.core.errors import ConfigError, EmptyMaskError
 
 __all__ = ["BACKGROUNDS", "detect_background", "mask_boundary", "segment_fleece"]
 
@@ -41,6 +50,9 @@ _SAT_BAND = (0.5, 0.8)
 _BLUE_T_RANGE = (-0.1, 0.3)
 # Fraction of the border ring that must be blue for "auto" to pick "blue".
 _BLUE_BORDER_FRACTION = 0.3
+# A photo whose lit pixels have a median saturation (0-255) below this has no colour
+# to segment by (wool under warm light: about 180; a grey file: 0).
+_COLOURLESS_SAT = 20.0
 # A fleece smaller than this fraction of the image is "nothing found".
 _MIN_FLEECE_FRACTION = 0.002
 # Pre-smoothing of the colour features, in full-resolution pixels (the area
@@ -62,8 +74,9 @@ def segment_fleece(
     Parameters
     ----------
     image : (H, W, 3) or (H, W) uint8
-        RGB photograph, or a grey one (brightness only: bars are then not
-        excluded by colour, only by being separate from the fleece).
+        RGB photograph, or a grey one: 2-D, or RGB without colour (brightness
+        only, on a dark background: bars are then not excluded by colour, only
+        by being separate from the fleece).
     background : {"auto", "dark", "blue"}
         Kind of background; ``"auto"`` decides from the image border (blue
         when a large part of it is blue, dark otherwise; grey images are dark).
@@ -87,6 +100,8 @@ def segment_fleece(
     ------
     ValueError
         Wrong dtype, shape or argument.
+    ConfigError
+        ``background="blue"`` for an RGB photo without colour.
     EmptyMaskError
         Nothing fleece-like was found.
     """
@@ -114,7 +129,13 @@ def segment_fleece(
         candidates = _dark_candidates(_smooth(small, sigma), None)
     else:
         value, sat = _colour_features(small, sigma)
-        if kind == "dark":
+        if _colourless(value, sat):
+            if background == "blue":
+                raise ConfigError("segment.background='blue' needs a colour photo, and this "
+                                  "one has no colour; use 'auto' or 'dark'")
+            kind = "dark"
+            candidates = _dark_candidates(value, None)
+        elif kind == "dark":
             candidates = _dark_candidates(value, sat)
         else:
             candidates = _blue_candidates(value, sat, _blueness(small, sigma))
@@ -210,6 +231,14 @@ def _colour_features(rgb: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndar
     value = np.ascontiguousarray(hsv[..., 2])
     sat = np.ascontiguousarray(hsv[..., 1])
     return _smooth(value, sigma), _smooth(sat, sigma)
+
+
+def _colourless(value: np.ndarray, sat: np.ndarray) -> bool:
+    """Whether the lit pixels of a photo are (almost) grey: no saturation to segment by."""
+    lit = value > _BLACK_FLOOR
+    if not lit.any():
+        return False
+    return _median(np.bincount(sat[lit], minlength=256)) < _COLOURLESS_SAT
 
 
 def _blueness(rgb: np.ndarray, sigma: float) -> np.ndarray:
