@@ -197,7 +197,7 @@ class TaskController(QObject):
             Names the task in progress texts and messages.
         show_progress : bool
             Show its progress and outcome in the stage label and the run panel
-            (for runs, re-fits, exports); else it runs quietly.
+            (for runs, re-fits, exports); else only a passing message says it started.
         stages : tuple of str
             The stages it reports in order, for the run panel's progress bar
             (empty: the fraction of whatever stage it reports).
@@ -240,6 +240,8 @@ class TaskController(QObject):
 
         if show_progress:
             self.status.stage.setText(f"{label}…")
+        else:
+            self.status.message(f"{label}…", 4000)
         return self.runner.start(name, fn, connect)
 
     def _on_progress(self, task: Task, label: str, stages: tuple[str, ...], stage: str,
