@@ -303,6 +303,10 @@ class MainWindow(QMainWindow):
     def show_error(self, title: str, text: str, details: str = "") -> None:
         self.prompts.show_error(title, text, details)
 
+    def ask(self, title: str, text: str, buttons: tuple[str, ...] = ("Yes", "No")) -> str:
+        """A blocking question (replace ``prompts.ask`` to answer it in a test)."""
+        return self.prompts.ask(title, text, buttons)
+
     def show_shortcuts(self) -> ShortcutsDialog:
         return self.window_actions.show_shortcuts()
 
