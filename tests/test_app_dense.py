@@ -226,6 +226,9 @@ def test_save_and_reopen_keeps_the_dense_rows(qtbot, window, tmp_path):
     ref = open_with_dense_result(qtbot, window)
     m = window.model
     n_dense = len(ref.dense_matches)
+    # a weight other than 1 on a row that is no handle: kept, and the fit unchanged
+    off = int(np.flatnonzero(~m.matches.active)[0])
+    m.matches.weight[off] = 0.25
     saved = m.matches.copy()
     window.layer_panel.boxes["kept"].setChecked(False)
     window.set_overlay_mode("checker")
@@ -252,6 +255,7 @@ def test_save_and_reopen_keeps_the_dense_rows(qtbot, window, tmp_path):
     np.testing.assert_allclose(t.before_xy, saved.before_xy, rtol=0, atol=SAVED_XY_ATOL)
     np.testing.assert_allclose(t.after_xy, saved.after_xy, rtol=0, atol=SAVED_XY_ATOL)
     assert window.layer_panel.counts["dense"].text() == str(n_dense)
+    assert t.weight[off] == 0.25 and not t.active[off]
 
     # the re-fit is fitting.fit of the saved correspondences, and close to the pipeline's
     r = m.result
