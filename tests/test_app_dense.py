@@ -21,7 +21,8 @@ from woolview import project as pj  # noqa: E402
 from woolview.app import commands as cmd  # noqa: E402
 from woolview.app.main_window import MainWindow  # noqa: E402
 from woolview.app.model import Selection  # noqa: E402
-from woolview.app.task_controller import overall_fraction, run_stages  # noqa: E402
+from woolview.app.task_controller import overall_fraction  # noqa: E402
+from woolview.pipeline import run_stages  # noqa: E402
 from woolview.core.config import preset  # noqa: E402
 from woolview.core.tables import MatchTable  # noqa: E402
 from woolview.fitting import FIT_STAGES, RegistrationResult, fit  # noqa: E402
@@ -39,12 +40,11 @@ DENSE = preset("dense").with_overrides({f"dense.{k}": v for k, v in {
     "grid_step": 6, "cover_radius": 8.0, "bin_size": 4, "search_radius": 16, "search_step": 2,
     "seed_rounds": 0, "max_points": 1000}.items()})
 
-SAVED_XY_ATOL = 5e-5
-"""Project files keep coordinates to 4 decimals (``MatchTable.to_json``), px."""
-REFIT_MAP_ATOL = 2e-4
-"""A reopened project's map against the pipeline's, px. The rounded positions
-(<= 5e-5 px) move the float64 ARAP solution by <= 9.2e-5 px; the float32 map adds
-up to half a float32 spacing (6.1e-5 px at x >= 1024): measured max 1.22e-4 px."""
+SAVED_XY_ATOL = 0.0
+"""Project files keep coordinates at full precision (``MatchTable.to_json``), px."""
+REFIT_MAP_ATOL = 0.0
+"""A reopened project's map against the pipeline's, px: the same correspondences
+give the same fit, bit for bit."""
 WARM_MAP_ATOL = 0.1
 """After edits and their undo, px: the warm-started re-solve stops at the configured
 tolerance (``deform.tol`` 0.02 px, largest vertex step) from another start than a
@@ -264,7 +264,7 @@ def test_save_and_reopen_keeps_the_dense_rows(qtbot, window, tmp_path):
     again = fit(sample_pair(), pj.load_project(path).matches.handles(), DENSE)
     assert np.array_equal(r.map_x, again.map_x, equal_nan=True)
     assert np.array_equal(r.map_y, again.map_y, equal_nan=True)
-    assert map_difference(r, ref) < REFIT_MAP_ATOL
+    assert map_difference(r, ref) <= REFIT_MAP_ATOL
     counts = r.summary()["counts"]
     assert counts["dense_matches"] == n_dense
     assert counts["kept_matches"] == int(ref.inliers.sum())
@@ -303,7 +303,7 @@ def test_reopen_a_schema_1_project(qtbot, window, tmp_path):
     r = window.model.result
     assert len(r.correspondences) == len(ref.correspondences)
     assert np.all(r.correspondences.weight == 1.0)
-    assert map_difference(r, ref) < REFIT_MAP_ATOL  # the pipeline's weights are all 1 too
+    assert map_difference(r, ref) <= REFIT_MAP_ATOL  # the pipeline's weights are all 1 too
     assert not window.isWindowModified()
 
     assert window.save_project()

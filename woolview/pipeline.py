@@ -19,11 +19,18 @@ from .filtering import arap_filter, ransac_filter
 from .fitting import FIT_STAGES, RegistrationResult, fit, fit_deformation, fleece_masks, timed
 
 __all__ = ["OPTIONAL_STAGES", "STAGES", "RegistrationResult", "detection_scale",
-           "filter_matches", "register"]
+           "filter_matches", "register", "run_stages"]
 
 STAGES = ("segment", "features", "match", "filter", "dense", *FIT_STAGES[1:])
 """Progress stages of :func:`register`, in order (``dense`` only when densifying)."""
 OPTIONAL_STAGES = ("dense",)
+
+
+def run_stages(config: RegistrationConfig) -> tuple[str, ...]:
+    """The progress stages :func:`register` reports for ``config``, in order."""
+    if config.deform.method == "none":
+        return ("segment", *FIT_STAGES[1:])
+    return tuple(s for s in STAGES if s != "dense" or config.densify)
 
 
 def detection_scale(shape: tuple[int, int], detect_size: int) -> float:

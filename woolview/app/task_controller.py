@@ -16,7 +16,7 @@ from PySide6.QtCore import QObject, Signal
 from ..core.config import RegistrationConfig
 from ..core.tables import MatchTable
 from ..fitting import FIT_STAGES, RegistrationResult
-from ..pipeline import STAGES
+from ..pipeline import run_stages
 from . import jobs
 from .model import SessionModel
 from .panels import RunPanel
@@ -24,17 +24,10 @@ from .prompts import Prompts
 from .status_line import StatusLine
 from .workers import Task, TaskFn, TaskRunner
 
-__all__ = ["RUN_TASKS", "TaskController", "overall_fraction", "run_stages"]
+__all__ = ["RUN_TASKS", "TaskController", "overall_fraction"]
 
 RUN_TASKS = ("run", "refit")
 """Tasks that replace the session's registration (one at a time; Cancel stops them)."""
-
-
-def run_stages(config: RegistrationConfig) -> tuple[str, ...]:
-    """The progress stages :func:`woolview.pipeline.register` reports for ``config``."""
-    if config.deform.method == "none":
-        return ("segment", *FIT_STAGES[1:])
-    return tuple(s for s in STAGES if s != "dense" or config.densify)
 
 
 def overall_fraction(stages: tuple[str, ...], stage: str, fraction: float) -> float | None:

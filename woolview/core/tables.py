@@ -218,9 +218,9 @@ class MatchTable:
 
     def to_json(self) -> dict[str, Any]:
         rows = [
-            [round(float(b[0]), 4), round(float(b[1]), 4), round(float(a[0]), 4),
-             round(float(a[1]), 4), _finite_or_none(s), str(o), bool(ac), bool(k), bool(e),
-             round(float(w), 6)]
+            # full precision: a reopened project re-fits exactly what was saved
+            [float(b[0]), float(b[1]), float(a[0]), float(a[1]), _finite_or_none(s), str(o),
+             bool(ac), bool(k), bool(e), float(w)]
             for b, a, s, o, ac, k, e, w in zip(self.before_xy, self.after_xy, self.score,
                                                self.origin, self.active, self.kept, self.edited,
                                                self.weight)
