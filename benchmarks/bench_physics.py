@@ -249,7 +249,7 @@ def main() -> None:
     args = ap.parse_args()
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     print(f"machine: {machine()}; Warp {wp.__version__}")
     devices = [d.strip() for d in args.devices.split(",") if d.strip()]
     for d in devices:

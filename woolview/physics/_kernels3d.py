@@ -11,6 +11,9 @@ import warp as wp
 
 from ._kernel_common import Constants
 
+# forward simulation only: no adjoint kernels (half the compile time)
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.struct
 class GridInfo:

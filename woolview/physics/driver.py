@@ -11,7 +11,6 @@ once per candidate and scores it with :func:`simulation_errors` (thesis eqs. 5.2
 
 from __future__ import annotations
 
-import csv
 import io
 import json
 import math
@@ -559,15 +558,17 @@ def run_simulation(
 
     tracks = result.tracks_px()
     files["tracks_csv"] = out / "tracks.csv"
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["point", "frame", "time_s", "x_px", "y_px", "damage", "rest_x_px", "rest_y_px"])
     dmg_tracks = result.damage[:, result.track_index]
-    for p in range(tracks.shape[1]):
-        for f in range(tracks.shape[0]):
-            writer.writerow([p, f, f"{result.times[f]:.5f}", f"{tracks[f, p, 0]:.2f}",
-                             f"{tracks[f, p, 1]:.2f}", f"{dmg_tracks[f, p]:.4f}",
-                             f"{result.track_rest_px[p, 0]:.2f}", f"{result.track_rest_px[p, 1]:.2f}"])
+    k_frames, n_points = tracks.shape[:2]
+    point = np.repeat(np.arange(n_points), k_frames)
+    frame = np.tile(np.arange(k_frames), n_points)
+    table = np.column_stack([
+        point, frame, result.times[frame], tracks[frame, point, 0], tracks[frame, point, 1],
+        dmg_tracks[frame, point], result.track_rest_px[point, 0], result.track_rest_px[point, 1]])
+    buf = io.StringIO()
+    buf.write("point,frame,time_s,x_px,y_px,damage,rest_x_px,rest_y_px\n")
+    np.savetxt(buf, table, fmt=["%d", "%d", "%.5f", "%.2f", "%.2f", "%.4f", "%.2f", "%.2f"],
+               delimiter=",")
     atomic_write_text(files["tracks_csv"], buf.getvalue())
     files["tracks_npz"] = out / "tracks.npz"
     atomic_save_npz(files["tracks_npz"], times=result.times, rest_xy=result.track_rest_px,

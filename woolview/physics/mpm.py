@@ -226,7 +226,10 @@ class MPMSolver:
 
         import warp as wp
 
-        wp.config.quiet = True
+        if wp.config.log_level == wp.LOG_INFO:
+            # Warp's start-up banner and per-module load lines would land on the
+            # command line's stdout; warnings and errors still show
+            wp.config.log_level = wp.LOG_WARNING
         wp.init()
         try:
             self.device = wp.get_device(device)
