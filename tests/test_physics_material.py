@@ -70,3 +70,14 @@ def test_json_round_trip_and_flat_material_file(tmp_path):
     q = load_params(flat)
     assert q.material.youngs_modulus == 900.0 and q.material.sigma_crit == 120.0
     assert q.solver == SimulationParams().solver
+
+
+def test_shipped_files_match_the_code():
+    from pathlib import Path
+
+    from woolview.physics.pull import load_pull
+
+    root = Path(__file__).resolve().parents[1] / "resources"
+    assert load_params(root / "physics_params.json") == SimulationParams()
+    pull = load_pull(root / "physics_pull_example.json")
+    pull.check_inside((1028, 2464))  # a pull for the rig's 2464 x 1028 photos
