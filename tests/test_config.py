@@ -39,6 +39,33 @@ def test_invalid_overrides(overrides, msg):
         preset("sparse").with_overrides(overrides)
 
 
+@pytest.mark.parametrize(
+    "overrides,msg",
+    [
+        ({"filter.tau": float("inf")}, "finite"),
+        ({"deform.tps_smoothing": float("nan")}, "finite"),
+        ({"deform.handle_weight": 1e308}, "deform.handle_weight"),
+        ({"deform.origin_weights": {"manual": 1e308}}, "origin weights"),
+        ({"seed": -1}, "seed"),
+        ({"seed": 2**63}, "seed"),
+        ({"features.max_features": 2**31}, "max_features"),
+        ({"skirting.smooth_radius": 10**6}, "smooth_radius"),
+        ({"deform.ed_node_spacing": 1e300}, "ed_node_spacing"),
+    ],
+)
+def test_numbers_are_finite_and_bounded(overrides, msg):
+    """Values that used to pass and fail deep inside a stage (issue 11)."""
+    with pytest.raises(ConfigError, match=msg):
+        preset("sparse").with_overrides(overrides)
+
+
+def test_json_infinity_is_refused(tmp_path):
+    p = tmp_path / "c.json"
+    p.write_text(preset("sparse").to_json().replace('"tau": 0.5', '"tau": Infinity'))
+    with pytest.raises(ConfigError, match="filter.tau"):
+        load_config(p)
+
+
 def test_unknown_preset():
     with pytest.raises(ConfigError, match="unknown preset"):
         preset("fancy")
@@ -58,6 +85,8 @@ def test_load_config_errors(tmp_path):
     bad.write_text("{not json")
     with pytest.raises(ConfigError, match="not valid JSON"):
         load_config(bad)
+    with pytest.raises(ConfigError, match="is a folder"):
+        load_config(tmp_path)
     wrong = tmp_path / "wrong.json"
     wrong.write_text(json.dumps({"deform": {"method": 3}}))
     with pytest.raises(ConfigError, match="deform.method"):

@@ -1,3 +1,5 @@
+import struct
+import zlib
 from pathlib import Path
 
 import cv2
@@ -5,7 +7,7 @@ import numpy as np
 import pytest
 
 from woolview.core.atomic import atomic_write_bytes, atomic_write_json
-from woolview.core.errors import DatasetError, ImageLoadError, ImageMismatchError
+from woolview.core.errors import ConfigError, DatasetError, ImageLoadError, ImageMismatchError
 from woolview.io import (
     discover_dataset,
     find_pair_in_folder,
@@ -14,6 +16,7 @@ from woolview.io import (
     pair_from_arrays,
     save_image,
 )
+from woolview.io.images import DEFAULT_MAX_PIXELS, MAX_PIXELS_ENV, max_pixels, read_image_size
 
 
 def _rgb(h=40, w=60, seed=0):
@@ -65,6 +68,53 @@ def test_bad_files_give_clear_errors(tmp_path, make, msg):
     make(p)
     with pytest.raises(ImageLoadError, match=msg):
         load_image(p)
+
+
+@pytest.mark.parametrize("suffix", [".png", ".jpg", ".tif"])
+def test_header_size_matches_the_decoded_image(tmp_path, suffix):
+    path = tmp_path / f"a{suffix}"
+    cv2.imwrite(str(path), _rgb(37, 91))
+    assert read_image_size(path) == (91, 37)
+
+
+def test_16_bit_and_progressive_headers(tmp_path):
+    tif = tmp_path / "a.tif"
+    cv2.imwrite(str(tif), (_rgb(33, 44).astype(np.uint16) * 257))
+    assert read_image_size(tif) == (44, 33)
+    jpg = tmp_path / "p.jpg"
+    cv2.imwrite(str(jpg), _rgb(35, 47), [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])
+    assert read_image_size(jpg) == (47, 35)
+
+
+def test_pixel_limit_keyword_and_environment(tmp_path, monkeypatch):
+    path = tmp_path / "a.png"
+    save_image(path, _rgb(40, 60))
+    assert load_image(path, max_pixels=2400).shape == (40, 60, 3)
+    with pytest.raises(ImageLoadError, match="above the limit"):
+        load_image(path, max_pixels=2399)
+    monkeypatch.setenv(MAX_PIXELS_ENV, "2399")
+    with pytest.raises(ImageLoadError, match=MAX_PIXELS_ENV):
+        load_image(path)
+    assert load_image(path, max_pixels=10_000).shape == (40, 60, 3)  # the keyword wins
+    monkeypatch.setenv(MAX_PIXELS_ENV, "-3")
+    with pytest.raises(ConfigError, match=MAX_PIXELS_ENV):
+        load_image(path)
+    monkeypatch.delenv(MAX_PIXELS_ENV)
+    assert max_pixels() == DEFAULT_MAX_PIXELS
+
+
+def test_oversized_header_is_refused_before_decoding(tmp_path, monkeypatch):
+    path = tmp_path / "huge.png"
+    ihdr = struct.pack(">IIBBBBB", 30000, 30000, 8, 2, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
+                     + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)))
+
+    def no_decoding(*args, **kwargs):
+        raise AssertionError("decoded an image above the limit")
+
+    monkeypatch.setattr(cv2, "imdecode", no_decoding)
+    with pytest.raises(ImageLoadError, match="30000x30000"):
+        load_image(path)
 
 
 def test_unsupported_suffix(tmp_path):

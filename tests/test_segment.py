@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from woolview.core.errors import EmptyMaskError
+from woolview.core.errors import ConfigError, EmptyMaskError
 from woolview.segment import detect_background, mask_boundary, segment_fleece
 
 DATASET = Path(__file__).resolve().parents[1].parent / "shared" / "fleece_dataset"
@@ -178,6 +178,20 @@ def test_grey_input():
     assert mask.shape == shape
     assert _iou(mask, truth) > 0.97
     assert _n_components(mask) == 1
+
+
+def test_rgb_without_colour_is_segmented_like_grey():
+    """A grey file loads as three equal channels: no saturation to cut on (issue 11)."""
+    rng = np.random.default_rng(5)
+    shape = (400, 800)
+    truth = _blob(shape, (400.0, 200.0), 150.0)
+    grey = cv2.cvtColor(_to_u8(_compose(rng, truth, DARK_RGB)), cv2.COLOR_RGB2GRAY)
+    expanded = np.repeat(grey[:, :, None], 3, axis=2)
+    mask = segment_fleece(expanded)
+    np.testing.assert_array_equal(mask, segment_fleece(grey))
+    assert _iou(mask, truth) > 0.97
+    with pytest.raises(ConfigError, match="no colour"):
+        segment_fleece(expanded, background="blue")
 
 
 def test_smooth_radius_and_scale_options(dark_scene):

@@ -256,8 +256,9 @@ def eval_(
             f"  all median {s['median_px']:5.1f} px  failed {s['failed']}"
         )
     if all(s["failed"] >= s["pairs"] for s in results["methods"].values()):
-        _fail(f"no method succeeded on any of the {len(found)} pairs; the errors are in "
-              f"{out / 'results.csv'}")
+        n = len(found)
+        _fail(f"no method succeeded on {'the pair' if n == 1 else f'any of the {n} pairs'}; "
+              f"the errors are in {out / 'results.csv'}")
 
 
 @app.command("train-dense")
@@ -324,8 +325,12 @@ def markers_(
         out_console.print(f"  failed {f['pair']}: {f['error']}")
     if not summary["n_exported"]:
         first = summary["failed"][0] if summary["failed"] else None
-        _fail(f"no pair could be exported ({summary['n_failed']} failed"
-              + (f"; {first['pair']}: {first['error']})" if first else ")"))
+        why = ""
+        if first:
+            error = str(first["error"])
+            why = "; " + (error if error.startswith(first["pair"]) else
+                          f"{first['pair']}: {error}")
+        _fail(f"no pair could be exported ({summary['n_failed']} failed{why})")
     out_console.print(f"wrote {out}/")
 
 
@@ -342,12 +347,13 @@ def _select_pairs(found: list, pairs: str, dataset: Path) -> list:
 def _complete_pairs(found: list, dataset: Path) -> list:
     """The pairs with both photos; each one without is reported as skipped."""
     complete = [p for p in found if p.complete]
-    for p in found:
-        if not p.complete:
-            missing = "before" if p.before is None else "after"
-            _warn(f"skipped {p.name}: its {missing} photo is missing")
+    skipped = [f"{p.name}: its {'before' if p.before is None else 'after'} photo is missing"
+               for p in found if not p.complete]
     if not complete:
-        raise WoolviewError(f"no pair of {dataset} has both a before and an after photo")
+        raise WoolviewError(f"no pair of {dataset} has both a before and an after photo "
+                            f"(skipped {'; '.join(skipped)})")
+    for line in skipped:
+        _warn(f"skipped {line}")
     return complete
 
 

@@ -465,6 +465,8 @@ def read_document(path: str | Path) -> dict[str, Any]:
         raise ProjectError(f"project file not found: {path}")
     if path.is_dir():
         raise ProjectError(f"{path} is a folder, not a project file")
+    if not path.is_file():
+        raise ProjectError(f"{path} is not a regular file, not a project file")
     try:
         if path.stat().st_size > MAX_PROJECT_BYTES:
             raise ProjectError(f"project file {path.name} is larger than "

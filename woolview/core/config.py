@@ -34,6 +34,8 @@ rigidity term, where the sparse factorisation stays non-singular in float64
 (1e308 overflowed to a singular factor)."""
 MAX_ORIGIN_WEIGHT = 1e3
 """Largest weight of a correspondence origin (``deform.origin_weights``)."""
+MAX_CONFIG_BYTES = 16 << 20
+"""Largest configuration file read (one is about 3 KB)."""
 
 
 class _Stage(BaseModel):
@@ -287,7 +289,12 @@ def load_config(path: str | Path) -> RegistrationConfig:
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"configuration file {path} is a folder; give a .json file")
+    if path.exists() and not path.is_file():
+        raise ConfigError(f"configuration file {path} is not a regular file")
     try:
+        if path.stat().st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"configuration file {path} is larger than "
+                              f"{MAX_CONFIG_BYTES >> 20} MB; it is not a woolview configuration")
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"configuration file not found: {path}") from None

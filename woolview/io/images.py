@@ -182,14 +182,18 @@ def check_image_size(path: str | Path, *, max_pixels: int | None = None) -> tupl
     width, height = read_image_size(path)
     if width * height > limit:
         raise ImageLoadError(
-            f"{path.name} is {width}x{height} ({width * height / 1e6:.0f} megapixels), above "
-            f"the limit of {limit / 1e6:g} megapixels; downscale it, or raise the limit with "
-            f"{MAX_PIXELS_ENV}"
+            f"{path.name} is {width}x{height} ({_megapixels(width * height)} megapixels), above "
+            f"the limit of {_megapixels(limit)} megapixels; downscale it, or raise the limit "
+            f"with {MAX_PIXELS_ENV}"
         )
     if path.stat().st_size > _MAX_BYTES_PER_PIXEL * width * height + _FILE_SLACK:
         raise ImageLoadError(f"{path.name} is far larger than a {width}x{height} image can be "
                              "(corrupt?)")
     return width, height
+
+
+def _megapixels(n: int) -> str:
+    return f"{n / 1e6:.0f}" if n >= 10_000_000 else f"{n / 1e6:.2g}"
 
 
 def _limit(max_pixels_: int | None) -> int:
