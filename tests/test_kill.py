@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 from woolview.core.errors import IncompleteResultError
-from woolview.outputs import INCOMPLETE, RESULT_FILES, load_result
+from woolview.outputs import INCOMPLETE, MANIFEST, RESULT_FILES, load_result
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "sample_data"
@@ -49,22 +49,22 @@ def _start(out: Path, preset: str) -> subprocess.Popen:
 
 @dataclass
 class Timing:
-    total: float
-    """Seconds from start to exit of an uninterrupted run."""
     first_write: float
-    """Seconds from start to the first result file landing."""
+    """Seconds from start to the first result file landing, in an uninterrupted run."""
+    last_write: float
+    """Seconds from start to the manifest landing (the folder complete)."""
 
 
 def _reference(out: Path, preset: str) -> Timing:
-    start_wall, start = time.time(), time.monotonic()
+    start = time.time()
     proc = _start(out, preset)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
-    total = time.monotonic() - start
-    first = (out / "registration.npz").stat().st_mtime - start_wall
     result = load_result(out)
     assert result.manifest["preset"] == preset
-    return Timing(total, min(max(first, 0.0), total))
+    first = (out / "registration.npz").stat().st_mtime - start
+    last = (out / MANIFEST).stat().st_mtime - start
+    return Timing(max(first, 0.0), max(last, first, 0.0))
 
 
 def _listing(out: Path) -> dict[str, int]:
@@ -77,7 +77,7 @@ def _temporaries(out: Path) -> list[Path]:
 
 
 def _check(out: Path, possible: set[str]) -> str:
-    """The folder's state after a kill: ``absent``, ``complete`` or ``incomplete``."""
+    """The folder's state after a kill: ``absent``, ``complete <preset>`` or ``incomplete``."""
     visible = [p for p in out.iterdir() if not p.name.startswith(".")] if out.is_dir() else []
     if not visible:
         return "absent"
@@ -90,7 +90,7 @@ def _check(out: Path, possible: set[str]) -> str:
     assert preset in possible and result.report["config"]["preset"] == preset
     assert set(result.manifest["files"]) == set(RESULT_FILES.values())
     assert result.arrays["map_x"].shape == SHAPE and not (out / INCOMPLETE).exists()
-    return "complete"
+    return f"complete {preset}"
 
 
 # (start, preset, signal, window): start "fresh" (no folder), "finished" (a copy of a
@@ -131,7 +131,7 @@ def test_register_killed_at_random_moments(tmp_path: Path) -> None:
         untouched = _listing(out)
         t = timing[preset]
         low = 0.0 if window == "run" else max(0.0, t.first_write - 0.15)
-        delay = float(rng.uniform(low, t.total + 0.05))
+        delay = float(rng.uniform(low, t.last_write + 0.05))
         proc = _start(out, preset)
         time.sleep(delay)
         proc.send_signal(sig)
@@ -140,7 +140,7 @@ def test_register_killed_at_random_moments(tmp_path: Path) -> None:
         state = _check(out, possible)
         what = f"event {k}: {start} {preset} {sig.name} at {delay:.2f} s -> rc {rc}, {state}"
         if rc == 0:
-            assert state == "complete", what
+            assert state == f"complete {preset}", what
         elif sig == signal.SIGKILL:
             assert rc == -signal.SIGKILL, what
         elif rc == -signal.SIGINT:

@@ -9,9 +9,10 @@ nothing that succeeded); or ``error: interrupted`` and exit code 130 on Ctrl-C
 
 from __future__ import annotations
 
+import functools
 import signal
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import NoReturn, Optional
@@ -105,6 +106,17 @@ def _user_errors() -> Iterator[None]:
         _fail(f"{exc.strerror or exc}{where}")
 
 
+def _guarded(command: Callable[..., None]) -> Callable[..., None]:
+    """A command whose whole body runs under :func:`_user_errors` (results printed included)."""
+
+    @functools.wraps(command)
+    def run(*args: object, **kwargs: object) -> None:
+        with _user_errors():
+            command(*args, **kwargs)
+
+    return run
+
+
 def _build_config(preset_name: str, detector: Optional[str], filter_: Optional[str],
                   deform: Optional[str], config_file: Optional[Path], seed: Optional[int]):
     from .core.config import load_config, preset
@@ -140,6 +152,7 @@ def _output_folder(out: Path, inputs: tuple[Path, ...] = ()):
 
 
 @app.command()
+@_guarded
 def register(
     before: Path = typer.Argument(..., help="photo before skirting (PNG/JPEG/TIFF)"),
     after: Path = typer.Argument(..., help="photo after skirting"),
@@ -155,13 +168,12 @@ def register(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
 ) -> None:
     """Register AFTER onto BEFORE and write the skirting line, maps and pictures to OUT."""
-    with _user_errors():
-        from .io.images import load_pair
+    from .io.images import load_pair
 
-        cfg = _build_config(preset_name, detector, filter_, deform, config_file, seed)
-        with _output_folder(out, inputs=(before, after)):
-            pair = load_pair(before, after)
-            result, paths = _run(pair, cfg, out, quiet)
+    cfg = _build_config(preset_name, detector, filter_, deform, config_file, seed)
+    with _output_folder(out, inputs=(before, after)):
+        pair = load_pair(before, after)
+        result, paths = _run(pair, cfg, out, quiet)
     s = result.summary()
     c = s["counts"]
     dense = f" + {c['dense_matches']} dense" if c.get("dense_matches") else ""
@@ -170,27 +182,28 @@ def register(
         f"{100 * c['removed_fraction']:.1f}% of the fleece removed, "
         f"skirting line {c['skirting_line_length_px']:.0f} px, {s['total_seconds']:.2f} s"
     )
-    out_console.print(f"wrote {out}/ ({', '.join(p.name for p in paths.values())})")
+    names = [p.name for p in paths.values()] + ["manifest.json"]
+    out_console.print(f"wrote {out}/ ({', '.join(names)})")
 
 
 @app.command()
+@_guarded
 def demo(
     out: Path = typer.Option(Path("woolview-demo"), "-o", "--out", help="output folder"),
     preset_name: str = typer.Option("sparse", "--preset", help="rigid | sparse"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
 ) -> None:
     """Run the main job on the bundled sample pair and compare it with its ground truth."""
-    with _user_errors():
-        from .core.atomic import atomic_write_json
-        from .demo import evaluate_on_sample, load_bundled_sample
+    from .core.atomic import atomic_write_json
+    from .demo import evaluate_on_sample, load_bundled_sample
 
-        cfg = _build_config(preset_name, None, None, None, None, None)
-        with _output_folder(out):
-            sample, source = load_bundled_sample()
-            out_console.print(f"sample pair: {source}")
-            result, paths = _run(sample.pair, cfg, out, quiet)
-            scores = evaluate_on_sample(result, sample)
-            atomic_write_json(out / "demo_scores.json", scores)
+    cfg = _build_config(preset_name, None, None, None, None, None)
+    with _output_folder(out):
+        sample, source = load_bundled_sample()
+        out_console.print(f"sample pair: {source}")
+        result, paths = _run(sample.pair, cfg, out, quiet)
+        scores = evaluate_on_sample(result, sample)
+        atomic_write_json(out / "demo_scores.json", scores)
     out_console.print(f"wrote {out.resolve()}/")
     for name, path in paths.items():
         out_console.print(f"  {name:<13} {path.name}")
@@ -200,6 +213,7 @@ def demo(
 
 
 @app.command("eval")
+@_guarded
 def eval_(
     dataset: Path = typer.Argument(..., help="dataset folder (fleeceNN/SS_00.png ...) or one fleece"),
     out: Path = typer.Option(..., "-o", "--out", help="output folder"),
@@ -222,33 +236,32 @@ def eval_(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
 ) -> None:
     """Run methods on every pair, score them against the markers and write a report."""
-    with _user_errors():
-        from .eval.ablations import ABLATIONS
-        from .eval.methods import validate_spec
-        from .eval.report import run_report
-        from .io.dataset import discover_dataset
+    from .eval.ablations import ABLATIONS
+    from .eval.methods import validate_spec
+    from .eval.report import run_report
+    from .io.dataset import discover_dataset
 
-        specs = _split_specs(methods)
-        for spec in specs:
-            validate_spec(spec)
-        names = list(ABLATIONS) if ablation.strip() == "all" else [
-            a.strip() for a in ablation.split(",") if a.strip()]
-        for a in names:
-            if a not in ABLATIONS:
-                raise WoolviewError(f"unknown ablation {a!r}; choose from {', '.join(ABLATIONS)}")
-        found = _complete_pairs(
-            _select_pairs(discover_dataset(dataset, include_incomplete=True), pairs, dataset),
-            dataset)
-        bar = Progress(TextColumn("{task.description:<40}"), BarColumn(),
-                       TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
-                       console=console, disable=quiet)
-        with _output_folder(out), bar:
-            task = bar.add_task("eval", total=1.0)
-            results = run_report(
-                found, specs, out, ablations=names, overlays=overlays,
-                synthetic_seeds=list(range(synthetic)), held_out_models=held_out_models,
-                progress=lambda text, frac: bar.update(task, description=text[:40], completed=frac),
-            )
+    specs = _split_specs(methods)
+    for spec in specs:
+        validate_spec(spec)
+    names = list(ABLATIONS) if ablation.strip() == "all" else [
+        a.strip() for a in ablation.split(",") if a.strip()]
+    for a in names:
+        if a not in ABLATIONS:
+            raise WoolviewError(f"unknown ablation {a!r}; choose from {', '.join(ABLATIONS)}")
+    found = _complete_pairs(
+        _select_pairs(discover_dataset(dataset, include_incomplete=True), pairs, dataset),
+        dataset)
+    bar = Progress(TextColumn("{task.description:<40}"), BarColumn(),
+                   TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
+                   console=console, disable=quiet)
+    with _output_folder(out), bar:
+        task = bar.add_task("eval", total=1.0)
+        results = run_report(
+            found, specs, out, ablations=names, overlays=overlays,
+            synthetic_seeds=list(range(synthetic)), held_out_models=held_out_models,
+            progress=lambda text, frac: bar.update(task, description=text[:40], completed=frac),
+        )
     out_console.print(f"evaluated {len(found)} pairs; wrote {out}/ (results.csv, summary.md, plots)")
     for m, s in results["methods"].items():
         out_console.print(
@@ -262,6 +275,7 @@ def eval_(
 
 
 @app.command("train-dense")
+@_guarded
 def train_dense(
     dataset: Path = typer.Argument(..., help="dataset folder with marker photos"),
     out: Path = typer.Option(..., "-o", "--out", help="model file to write (.npz)"),
@@ -275,16 +289,15 @@ def train_dense(
 ) -> None:
     """Train the dense-match classifier from the marker ground truth (thesis 4.7.1)."""
     held = [v.strip() for v in val_fleeces.split(",") if v.strip()] or None
-    with _user_errors():
-        if out.is_dir():
-            raise WoolviewError(f"model file {out} is a folder; give a .npz file")
-        from .training.dense import train_dense_model
+    if out.is_dir():
+        raise WoolviewError(f"model file {out} is a folder; give a .npz file")
+    from .training.dense import train_dense_model
 
-        with _StageProgress(enabled=not quiet) as bar:
-            metrics = train_dense_model(dataset, out, val_fleeces=held, epochs=epochs, seed=seed,
-                                        leave_one_out=leave_one_out,
-                                        command=" ".join(["woolview", "train-dense", *sys.argv[2:]]),
-                                        progress=bar)
+    with _StageProgress(enabled=not quiet) as bar:
+        metrics = train_dense_model(dataset, out, val_fleeces=held, epochs=epochs, seed=seed,
+                                    leave_one_out=leave_one_out,
+                                    command=" ".join(["woolview", "train-dense", *sys.argv[2:]]),
+                                    progress=bar)
     auc = metrics.get("validation", {}).get("auc", metrics.get("auc"))
     out_console.print(f"wrote {out} (held-out AUC {auc})")
     lofo = metrics.get("leave_one_fleece_out")
@@ -293,6 +306,7 @@ def train_dense(
 
 
 @app.command("markers")
+@_guarded
 def markers_(
     dataset: Path = typer.Argument(..., help="dataset folder, or one fleece folder"),
     out: Path = typer.Option(..., "-o", "--out", help="output folder"),
@@ -302,20 +316,19 @@ def markers_(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
 ) -> None:
     """Detect the coloured markers, pair them before->after and export the ground truth."""
-    with _user_errors():
-        from .io.dataset import discover_dataset
-        from .markers.export import FORMATS, export_markers
+    from .io.dataset import discover_dataset
+    from .markers.export import FORMATS, export_markers
 
-        wanted = [f.strip().lower() for f in formats.split(",") if f.strip()]
-        bad = [f for f in wanted if f not in FORMATS]
-        if bad or not wanted:
-            raise WoolviewError(f"unknown export format(s) {bad or formats!r}; choose from "
-                                f"{', '.join(FORMATS)}")
-        found = _select_pairs(discover_dataset(dataset, include_incomplete=True), pairs, dataset)
-        bar = _StageProgress(enabled=not quiet)
-        with _output_folder(out), bar:
-            summary = export_markers(found, out, formats=tuple(wanted), progress=bar,
-                                     overlays=overlays)
+    wanted = [f.strip().lower() for f in formats.split(",") if f.strip()]
+    bad = [f for f in wanted if f not in FORMATS]
+    if bad or not wanted:
+        raise WoolviewError(f"unknown export format(s) {bad or formats!r}; choose from "
+                            f"{', '.join(FORMATS)}")
+    found = _select_pairs(discover_dataset(dataset, include_incomplete=True), pairs, dataset)
+    bar = _StageProgress(enabled=not quiet)
+    with _output_folder(out), bar:
+        summary = export_markers(found, out, formats=tuple(wanted), progress=bar,
+                                 overlays=overlays)
     out_console.print(
         f"{summary['n_exported']} pairs exported ({summary['n_failed']} failed): "
         f"{summary['n_markers']} before markers, {summary['n_matched']} matched, "
@@ -407,8 +420,15 @@ def main(argv: list[str] | None = None) -> None:
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         app(args=argv, prog_name="woolview")
+    except SystemExit:
+        # The command is over and its files are complete (or marked): a Ctrl-C during
+        # the interpreter's shutdown must not turn a finished run into a killed one.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if signal.getsignal(signal.SIGTERM) is _on_sigterm:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _on_sigterm(signum: int, frame: object) -> None:
