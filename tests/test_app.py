@@ -230,9 +230,11 @@ def test_user_adds_a_correspondence_with_mouse_and_keys(qtbot, window):
     qtbot.keyClick(window, Qt.Key_T)
     assert window.overlay_view.show_warped
 
-    # drag the new point's after end with the mouse, then undo the move
+    # in move mode (E), drag the new point's after end with the mouse, then undo the move
     qtbot.keyClick(window, Qt.Key_Escape)
     assert window.tools.mode == "navigate"
+    qtbot.keyClick(window, Qt.Key_E)
+    assert window.tools.mode == "move"
     vp = window.after_view.graphics.viewport()
     start = window.after_view.widget_pos(606.0, 262.0)
     qtbot.mousePress(vp, Qt.LeftButton, pos=start)

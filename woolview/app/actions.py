@@ -20,12 +20,24 @@ from .model import SessionModel
 from .panels import swatch
 from .style import MARKER_COLOURS
 from .task_controller import TaskController
-from .tools import MODE_TITLES, EditTools
+from .tools import MODE_TITLES, MOUSE_BINDINGS, EditTools
 
 __all__ = ["WindowActions"]
 
-_NEEDS_SESSION = ("save", "save_as", "close", "run", "refit", "mode_add_match",
+_NEEDS_SESSION = ("save", "save_as", "close", "run", "refit", "mode_move", "mode_add_match",
                   "mode_add_marker", "mode_pair_markers")
+TOOLBAR: tuple[str | None, ...] = (
+    "open_project", "save", None, "run", "cancel", None, "mode_navigate", "mode_move",
+    "mode_add_match", "mode_add_marker", "mode_pair_markers", "colour", None, "undo", "redo",
+    None, "toggle_warped", "fit", "help")
+"""The toolbar, left to right (None: a separator; "colour": the marker colour box)."""
+TOOLBAR_TEXT = {
+    "open_project": "Open", "save": "Save", "run": "Run", "cancel": "Cancel",
+    "mode_navigate": "Navigate", "mode_move": "Move", "mode_add_match": "Add match",
+    "mode_add_marker": "Add marker", "mode_pair_markers": "Pair markers", "undo": "Undo",
+    "redo": "Redo", "toggle_warped": "Warped / raw", "fit": "Fit", "help": "Help",
+}
+"""Short toolbar labels (the menus show the full text; the tooltips explain)."""
 _NEEDS_RESULT = ("export_all", "export_geojson", "export_svg", "export_masks", "export_npz",
                  "export_csv", "export_json")
 
@@ -92,19 +104,23 @@ class WindowActions:
                            "Ctrl+Shift+S")
         act["close"] = A("&Close session", files.close_session, "Ctrl+W")
         act["quit"] = A("&Quit", self.window.close, "Ctrl+Q")
-        act["undo"] = self.model.undo.createUndoAction(self.window, "&Undo")
-        act["undo"].setShortcuts([QKeySequence("Ctrl+Z")])
-        act["redo"] = self.model.undo.createRedoAction(self.window, "&Redo")
-        act["redo"].setShortcuts([QKeySequence("Ctrl+Shift+Z"), QKeySequence("Ctrl+Y")])
+        stack = self.model.undo
+        act["undo"] = A("&Undo", stack.undo, "Ctrl+Z")
+        act["redo"] = A("&Redo", stack.redo, ["Ctrl+Shift+Z", "Ctrl+Y"])
+        stack.canUndoChanged.connect(act["undo"].setEnabled)
+        stack.canRedoChanged.connect(act["redo"].setEnabled)
+        stack.undoTextChanged.connect(lambda text: self._name_command("undo", text))
+        stack.redoTextChanged.connect(lambda text: self._name_command("redo", text))
         for k in ("undo", "redo"):
-            self._add(act[k])
+            act[k].setEnabled(False)
         act["delete"] = A("&Delete selected", tools.delete_selection, ["Del", "Backspace"])
         act["toggle_active"] = A("&Deactivate / activate selected correspondence",
                                  tools.toggle_active, "D")
         act["unpair"] = A("&Unpair selected marker", tools.unpair_selection, "U")
         act["escape"] = A("Cancel pending click / back to navigate", tools.escape, "Esc")
         self.mode_group = QActionGroup(self.window)
-        for mode, key, text in (("navigate", "V", "Navigate and drag"),
+        for mode, key, text in (("navigate", "V", "Navigate"),
+                                ("move", "E", "Move points"),
                                 ("add_match", "A", "Add correspondence"),
                                 ("add_marker", "M", "Add marker"),
                                 ("pair_markers", "P", "Pair markers")):
@@ -161,7 +177,8 @@ class WindowActions:
         for k in ("undo", "redo"):
             m.addAction(act[k])
         m.addSeparator()
-        for k in ("mode_navigate", "mode_add_match", "mode_add_marker", "mode_pair_markers"):
+        for k in ("mode_navigate", "mode_move", "mode_add_match", "mode_add_marker",
+                  "mode_pair_markers"):
             m.addAction(act[k])
         m.addSeparator()
         for k in ("delete", "toggle_active", "unpair", "escape"):
@@ -197,21 +214,32 @@ class WindowActions:
         tb = QToolBar("Main")
         tb.setObjectName("toolbar_main")
         tb.setMovable(False)
+        tb.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonTextOnly)
         self.window.addToolBar(tb)
-        for k in ("open_project", "save", None, "run", "cancel", None, "mode_navigate",
-                  "mode_add_match", "mode_add_marker", "mode_pair_markers"):
-            tb.addSeparator() if k is None else tb.addAction(act[k])
         self.colour_combo = QComboBox()
         for colour in COLOURS:
             self.colour_combo.addItem(swatch(MARKER_COLOURS[colour]), colour)
         self.colour_combo.setToolTip("Colour class of new markers and of the selected one (1–9)")
         self.colour_combo.activated.connect(
             lambda i: self.set_marker_colour(self.colour_combo.itemText(i)))
-        tb.addWidget(self.colour_combo)
-        tb.addSeparator()
-        for k in ("undo", "redo", None, "toggle_warped", "fit", "help"):
-            tb.addSeparator() if k is None else tb.addAction(act[k])
+        for k in TOOLBAR:
+            if k is None:
+                tb.addSeparator()
+            elif k == "colour":
+                tb.addWidget(self.colour_combo)
+            else:
+                act[k].setIconText(TOOLBAR_TEXT[k])
+                tb.addAction(act[k])
         self.toolbar = tb
+
+    def _name_command(self, which: str, text: str) -> None:
+        """Undo / Redo name the command in the menu and the tooltip, not on the toolbar."""
+        a = self.act[which]
+        title = "Undo" if which == "undo" else "Redo"
+        a.setText(f"&{title} {text}" if text else f"&{title}")
+        key = a.shortcut().toString(QKeySequence.SequenceFormat.NativeText)
+        a.setToolTip(f"{title} {text} ({key})" if text else f"{title} ({key})")
+        a.setStatusTip(f"{title} {text}" if text else "")
 
     def _fill_recent_menu(self, files: FileController) -> None:
         self.recent_menu.clear()
@@ -227,7 +255,7 @@ class WindowActions:
         self.colour_combo.setCurrentText(colour)
 
     def show_shortcuts(self) -> ShortcutsDialog:
-        dlg = ShortcutsDialog(self.all, self.window)
+        dlg = ShortcutsDialog(self.all, MOUSE_BINDINGS, self.window)
         dlg.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
         dlg.open()
         return dlg

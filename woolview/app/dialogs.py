@@ -1,4 +1,4 @@
-"""Dialogs: keyboard shortcuts, dataset export."""
+"""Dialogs: keyboard shortcuts and mouse help, dataset export."""
 
 from __future__ import annotations
 
@@ -26,19 +26,6 @@ from PySide6.QtWidgets import (
 from ..core.config import PRESETS
 from ..markers.export import FORMATS as MARKER_FORMATS
 
-MOUSE_HELP: tuple[tuple[str, str], ...] = (
-    ("Wheel / right-drag", "Zoom (views are linked)"),
-    ("Left-drag on empty photo", "Pan"),
-    ("Left-drag a point or marker", "Move it (the deformation re-solves while you drag)"),
-    ("Click a point or marker", "Select it (the table follows)"),
-    ("Right-click a point or marker", "Select it and open its menu"),
-    ("Add correspondence mode", "Click the before photo, then the same wool in the after photo"),
-    ("Add marker mode", "Click either photo; the colour class is the toolbar's"),
-    ("Pair markers mode", "Click a before marker, then its after marker"),
-    ("Hover a point", "Its layer, origin, residual and score in the status bar"),
-)
-
-
 def shortcut_rows(actions: list[QAction]) -> list[tuple[str, str]]:
     rows = []
     for a in actions:
@@ -50,10 +37,13 @@ def shortcut_rows(actions: list[QAction]) -> list[tuple[str, str]]:
 
 
 class ShortcutsDialog(QDialog):
-    def __init__(self, actions: list[QAction], parent: QWidget | None = None) -> None:
+    """Every action's keys, then what the mouse does (``mouse``: gesture, effect)."""
+
+    def __init__(self, actions: list[QAction], mouse: tuple[tuple[str, str], ...] = (),
+                 parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.setWindowTitle("Keyboard shortcuts and mouse")
-        rows = shortcut_rows(actions) + [("", "")] + list(MOUSE_HELP)
+        rows = shortcut_rows(actions) + [("", "")] + list(mouse)
         table = QTableWidget(len(rows), 2)
         table.setHorizontalHeaderLabels(["Key / gesture", "Does"])
         table.verticalHeader().setVisible(False)

@@ -9,6 +9,7 @@ from PySide6.QtCore import Qt
 
 from ..core.tables import LAYERS, MarkerTable, MatchTable
 from .style import (
+    HOVER_COLOUR,
     LAYER_COLOURS,
     LINE_COLOUR,
     MARKER_COLOURS,
@@ -31,6 +32,20 @@ def _scatter(colour: tuple[int, int, int], filled: bool, size: int = POINT_SIZE,
     pen = pg.mkPen((0, 0, 0, 200) if filled else colour, width=1.0 if filled else 1.6)
     brush = pg.mkBrush(*colour, 230) if filled else pg.mkBrush(0, 0, 0, 0)
     return pg.ScatterPlotItem(size=size, pen=pen, brush=brush, symbol=symbol, pxMode=True)
+
+
+def _ring(size: int) -> pg.ScatterPlotItem:
+    """The hover ring: dashed, in :data:`~.style.HOVER_COLOUR`."""
+    return pg.ScatterPlotItem(size=size, pen=pg.mkPen(HOVER_COLOUR, width=2.0, style=Qt.DashLine),
+                              brush=pg.mkBrush(0, 0, 0, 0), symbol="o", pxMode=True)
+
+
+def _place(item: pg.ScatterPlotItem, xy: tuple[float, float] | None) -> None:
+    """Show the one-point ``item`` at ``xy`` (None hides it)."""
+    if xy is None:
+        item.setData(x=[], y=[])
+    else:
+        item.setData(x=[xy[0]], y=[xy[1]])
 
 
 def polylines_xy(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -65,6 +80,7 @@ class MatchLayers:
         self.pending = view.add(pg.ScatterPlotItem(
             size=18, pen=pg.mkPen(PENDING_COLOUR, width=2.5), brush=pg.mkBrush(0, 0, 0, 0),
             symbol="+", pxMode=True), z=31)
+        self.hover = view.add(_ring(MANUAL_POINT_SIZE + 8), z=29)
         self._xy = np.empty((0, 2))
 
     def update(self, table: MatchTable) -> None:
@@ -95,16 +111,14 @@ class MatchLayers:
             item.setVisible(on)
 
     def set_selected(self, xy: tuple[float, float] | None) -> None:
-        if xy is None:
-            self.selection.setData(x=[], y=[])
-        else:
-            self.selection.setData(x=[xy[0]], y=[xy[1]])
+        _place(self.selection, xy)
 
     def set_pending(self, xy: tuple[float, float] | None) -> None:
-        if xy is None:
-            self.pending.setData(x=[], y=[])
-        else:
-            self.pending.setData(x=[xy[0]], y=[xy[1]])
+        _place(self.pending, xy)
+
+    def set_hovered(self, xy: tuple[float, float] | None) -> None:
+        """Ring the point a click or a drag would act on (None: no ring)."""
+        _place(self.hover, xy)
 
 
 class MarkerLayer:
@@ -116,6 +130,7 @@ class MarkerLayer:
         self.selection = view.add(pg.ScatterPlotItem(
             size=MARKER_SIZE + 10, pen=pg.mkPen(SELECTION_COLOUR, width=2.0, style=Qt.DashLine),
             brush=pg.mkBrush(0, 0, 0, 0), symbol="s", pxMode=True), z=30)
+        self.hover = view.add(_ring(MARKER_SIZE + 8), z=29)
 
     def update(self, markers: MarkerTable | None) -> None:
         if markers is None or markers.count(self.side) == 0:
@@ -137,12 +152,13 @@ class MarkerLayer:
     def set_visible(self, on: bool) -> None:
         self.item.setVisible(on)
         self.selection.setVisible(on)
+        self.hover.setVisible(on)
 
     def set_selected(self, xy: tuple[float, float] | None) -> None:
-        if xy is None:
-            self.selection.setData(x=[], y=[])
-        else:
-            self.selection.setData(x=[xy[0]], y=[xy[1]])
+        _place(self.selection, xy)
+
+    def set_hovered(self, xy: tuple[float, float] | None) -> None:
+        _place(self.hover, xy)
 
 
 class TintBuffer:

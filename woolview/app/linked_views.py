@@ -1,6 +1,7 @@
-"""The 2 x 2 grid of linked views (before, after, overlay, marker errors), their
-drawable layers, and what the user changes about them: linking, overlay mode
-and blend, layer visibility, centring on a correspondence or a marker."""
+"""The linked views (before and after side by side, the overlay large below
+with the marker errors beside it), their drawable layers, and what the user
+changes about them: linking, overlay mode and blend, layer visibility, centring
+on a correspondence or a marker."""
 
 from __future__ import annotations
 
@@ -15,11 +16,17 @@ from .model import Selection, SessionModel
 from .panels import LayerPanel, OverlayPanel
 from .views.error_view import ErrorView
 from .views.overlay_view import OverlayView
+from .views.link import RegionLink
+from .views.pan_key import PanKey
 from .views.photo_view import PhotoView, ViewController
 
 __all__ = ["OVERLAY_MODES", "LinkedViews"]
 
 OVERLAY_MODES = ("blend", "checker", "flicker")
+OVERLAY_SHARE = 0.64
+"""The overlay's share of the lower row's width (the marker errors get the rest)."""
+LOWER_SHARE = 0.56
+"""The lower row's (overlay's) share of the height."""
 
 
 class LinkedViews(QObject):
@@ -65,55 +72,66 @@ class LinkedViews(QObject):
         self.tint = TintBuffer()
         for name in self.match_layers["before"].visible:
             self.set_layer_visible(name, layer_panel.is_visible(name))
-        self.linked = False
-        self.set_linked(True)
-        # the overlay has the before view's shape (the splitters keep it so): link it too
-        self.overlay.vb.setXLink(self.before.vb)
-        self.overlay.vb.setYLink(self.before.vb)
+        # the overlay is in the before frame: it always follows the before view
+        self.link = RegionLink([self.before.vb, self.after.vb, self.overlay.vb])
+        self.linked = True
         self.grid = self._build_grid()
+        self.pan_key = PanKey([v.graphics for v in self.photo_views], self._pan_key_changed,
+                              parent=self)
+        for v in self.photo_views:
+            v.pan_key_held = lambda: self.pan_key.held
 
         layer_panel.visibilityChanged.connect(self.set_layer_visible)
         overlay_panel.modeChanged.connect(self.set_overlay_mode)
         overlay_panel.blendChanged.connect(self.overlay.set_blend)
         overlay_panel.warpedToggled.connect(self.overlay.set_show_warped)
 
+    @property
+    def photo_views(self) -> tuple[PhotoView, PhotoView, PhotoView]:
+        """The views that pan and zoom together (the marker errors fit on their own)."""
+        return (self.before, self.after, self.overlay)
+
+    def _pan_key_changed(self) -> None:
+        for v in self.photo_views:
+            v.update_cursor()
+
     def _build_grid(self) -> QSplitter:
-        # same-shaped, linked views: before | after over overlay | errors
         top = QSplitter(Qt.Orientation.Horizontal)
         top.addWidget(self.before)
         top.addWidget(self.after)
+        top.setChildrenCollapsible(False)
         bottom = QSplitter(Qt.Orientation.Horizontal)
         bottom.addWidget(self.overlay)
         bottom.addWidget(self.errors)
-        for sp in (top, bottom):
-            sp.setChildrenCollapsible(False)
-        top.splitterMoved.connect(lambda *_: bottom.setSizes(top.sizes()))
-        bottom.splitterMoved.connect(lambda *_: top.setSizes(bottom.sizes()))
+        bottom.setCollapsible(0, False)  # the marker errors may be folded away, not the overlay
+        bottom.setStretchFactor(0, 2)
+        bottom.setStretchFactor(1, 1)
         self._rows = (top, bottom)
         grid = QSplitter(Qt.Orientation.Vertical)
         grid.addWidget(top)
         grid.addWidget(bottom)
-        grid.setStretchFactor(0, 1)
-        grid.setStretchFactor(1, 1)
+        grid.setChildrenCollapsible(False)
+        grid.setStretchFactor(0, 4)
+        grid.setStretchFactor(1, 5)
         return grid
 
     def even_grid(self) -> None:
-        """Equal quadrants, so the linked views keep one shape."""
+        """Before and after halves of the upper row; the overlay the larger part of the lower."""
         top, bottom = self._rows
         half = max(1, top.width() // 2)
         top.setSizes([half, half])
-        bottom.setSizes([half, half])
-        h = max(1, self.grid.height() // 2)
-        self.grid.setSizes([h, h])
+        w = bottom.width()
+        bottom.setSizes([round(w * OVERLAY_SHARE), w - round(w * OVERLAY_SHARE)])
+        h = self.grid.height()
+        self.grid.setSizes([h - round(h * LOWER_SHARE), round(h * LOWER_SHARE)])
         self.fit()
 
     # --- navigation
 
     def set_linked(self, on: bool) -> None:
-        """Pan and zoom the before and after photos together (or apart)."""
+        """Pan and zoom the after photo with the before photo and the overlay (or apart)."""
         self.linked = on
-        self.after.vb.setXLink(self.before.vb if on else None)
-        self.after.vb.setYLink(self.before.vb if on else None)
+        self.link.set_member(self.after.vb, on, follow=self.before.vb)
         self.linkedChanged.emit(on)
 
     def fit(self) -> None:
@@ -128,8 +146,8 @@ class LinkedViews(QObject):
             return
         b, a = t.before_xy[i], t.after_xy[i]
         if self.linked:
-            (x0, x1), (y0, y1) = self.before.vb.viewRange()
-            w, h = x1 - x0, y1 - y0
+            r = self.before.vb.targetRect()
+            w, h = r.width(), r.height()
             need_w, need_h = abs(a[0] - b[0]) * 1.6 + 40, abs(a[1] - b[1]) * 1.6 + 40
             if need_w > w or need_h > h:
                 f = max(need_w / w, need_h / h)

@@ -15,7 +15,7 @@ from PySide6.QtGui import QCursor
 from PySide6.QtWidgets import QDockWidget, QToolTip, QWidget
 
 from .linked_views import LinkedViews
-from .model import SessionModel
+from .model import Selection, SessionModel
 from .panels import LayerPanel
 from .prompts import Prompts
 from .solve import SolveOutput, display_scale
@@ -84,6 +84,7 @@ class SessionPresenter(QObject):
         tools.pendingChanged.connect(lambda xy: views.match_layers["before"].set_pending(xy))
         tools.message.connect(lambda text: status.message(text, 6000))
         tools.hoverText.connect(self.on_hover)
+        tools.hoverChanged.connect(self.on_hovered)
         views.cursorMoved.connect(
             lambda view, x, y: status.cursor.setText(f"{view}  x {x:.0f}  y {y:.0f}"))
 
@@ -126,6 +127,7 @@ class SessionPresenter(QObject):
         for layers in self.views.match_layers.values():
             layers.update(self.model.matches)
         self.on_selection()
+        self.on_hovered(self.tools.hovered)
         self.update_counts()
 
     def on_match_moved(self, i: int) -> None:
@@ -138,6 +140,7 @@ class SessionPresenter(QObject):
         for layer in self.views.marker_layers.values():
             layer.update(self.model.markers)
         self.on_selection()
+        self.on_hovered(self.tools.hovered)
         self.update_counts()
         self.update_errors()
 
@@ -164,30 +167,42 @@ class SessionPresenter(QObject):
             self.marker_dock.setWindowTitle(f"Markers ({m.count('before')} before, "
                                             f"{m.count('after')} after)")
 
+    def _match_xy(self, sel: Selection, side: str) -> tuple[float, float] | None:
+        t = self.model.matches
+        if sel.kind == "match" and 0 <= sel.index < len(t):
+            return t.position(sel.index, side)
+        return None
+
+    def _marker_xy(self, sel: Selection, side: str) -> tuple[float, float] | None:
+        """Where the marker of ``sel``, or its partner, is on ``side`` (None: nowhere)."""
+        m = self.model.markers
+        if sel.kind != "marker" or m is None or sel.index < 0:
+            return None
+        if sel.side == side:
+            return m.position(side, sel.index) if sel.index < m.count(side) else None
+        if sel.side == "before" and sel.index < len(m.pair) and m.pair[sel.index] >= 0:
+            return m.position("after", int(m.pair[sel.index]))
+        if sel.side == "after" and sel.index < m.count("after"):
+            i = m.partner_of_after(sel.index)
+            return m.position("before", i) if i >= 0 else None
+        return None
+
     def on_selection(self) -> None:
         sel = self.model.selection
-        t = self.model.matches
         for side, layers in self.views.match_layers.items():
-            if sel.kind == "match" and 0 <= sel.index < len(t):
-                layers.set_selected(t.position(sel.index, side))
-            else:
-                layers.set_selected(None)
-        m = self.model.markers
+            layers.set_selected(self._match_xy(sel, side))
         for side, layer in self.views.marker_layers.items():
-            xy = None
-            if sel.kind == "marker" and m is not None:
-                if sel.side == side and sel.index < m.count(side):
-                    xy = m.position(side, sel.index)
-                elif side == "after" and sel.side == "before" and sel.index < len(m.pair) \
-                        and m.pair[sel.index] >= 0:
-                    xy = m.position("after", int(m.pair[sel.index]))
-                elif side == "before" and sel.side == "after" and sel.index < m.count("after"):
-                    i = m.partner_of_after(sel.index)
-                    xy = m.position("before", i) if i >= 0 else None
-            layer.set_selected(xy)
+            layer.set_selected(self._marker_xy(sel, side))
         text = self.tools.describe(sel)
         if text:
             self.status.message(text, 8000)
+
+    def on_hovered(self, sel: Selection) -> None:
+        """Ring the point under the pointer, and its other end, on both photos."""
+        for side, layers in self.views.match_layers.items():
+            layers.set_hovered(self._match_xy(sel, side))
+        for side, layer in self.views.marker_layers.items():
+            layer.set_hovered(self._marker_xy(sel, side))
 
     def on_result(self) -> None:
         self.update_counts()

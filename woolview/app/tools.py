@@ -1,9 +1,20 @@
 """Editing tools: what a click, a drag or a hover on a photo does (BigWarp / napari style).
 
-Modes: *navigate* (click selects, dragging a point moves it, dragging elsewhere
-pans), *add correspondence* (click the before photo, then the after photo),
-*add marker* (click either photo), *pair markers* (click a before marker, then
-an after marker). Every change goes through an undo command.
+Modes decide what a left-drag does; panning never moves data:
+
+* *navigate* (V): a click selects, a drag pans;
+* *move points* (E): a drag that starts on a point moves it (the point under
+  the pointer is ringed and the pointer becomes an open hand first); a drag
+  from anywhere else pans;
+* *add correspondence* (A): click the before photo, then the after photo;
+* *add marker* (M): click either photo;
+* *pair markers* (P): click a before marker, then an after marker.
+
+In every mode middle-drag and Space + left-drag pan, the wheel and right-drag
+zoom, and a right click selects and opens the context menu. A press is a
+click until it moves :data:`~.gestures.DRAG_DIST_THRESHOLD` px. Every change
+goes through an undo command. :data:`MOUSE_BINDINGS` lists the gestures for
+the help (the keys are the actions', :mod:`.actions`).
 """
 
 from __future__ import annotations
@@ -15,17 +26,33 @@ from PySide6.QtCore import QObject, Qt, Signal
 
 from ..core.tables import LAYERS, MatchRow
 from . import commands as cmd
+from .gestures import Gesture, Pointer, beyond_threshold
 from .model import Selection, SessionModel
 from .style import LAYER_TITLES
 
-MODES = ("navigate", "add_match", "add_marker", "pair_markers")
+MODES = ("navigate", "move", "add_match", "add_marker", "pair_markers")
 MODE_TITLES = {
-    "navigate": "Navigate / select / drag",
+    "navigate": "Navigate: click selects, drag pans",
+    "move": "Move points: drag a point to move it; drag elsewhere pans",
     "add_match": "Add correspondence: click the before photo, then the after photo",
     "add_marker": "Add marker: click either photo",
     "pair_markers": "Pair markers: click a before marker, then an after marker",
 }
 SIDE_OF_VIEW = {"before": "before", "after": "after"}
+MOUSE_BINDINGS: tuple[tuple[str, str], ...] = (
+    ("Wheel / right-drag", "Zoom (the before, after and overlay views follow each other)"),
+    ("Left-drag (navigate, add modes)", "Pan; points never move"),
+    ("Middle-drag, or Space + left-drag", "Pan, in every mode"),
+    ("Click a point or marker", "Select it (the table follows)"),
+    ("Move points mode (E): drag a ringed point", "Move it; the deformation re-solves "
+     "while you drag and once more on release"),
+    ("Right-click a point or marker", "Select it and open its menu"),
+    ("Add correspondence mode (A)", "Click the before photo, then the same wool in the after photo"),
+    ("Add marker mode (M)", "Click either photo; the colour class is the toolbar's"),
+    ("Pair markers mode (P)", "Click a before marker, then its after marker"),
+    ("Hover a point", "Its layer, origin, residual and score in the status bar"),
+)
+"""What the mouse does, for the help dialog."""
 
 
 def _nearest(xy: np.ndarray, x: float, y: float, tol: float,
@@ -40,12 +67,14 @@ def _nearest(xy: np.ndarray, x: float, y: float, tol: float,
 
 
 class EditTools(QObject):
-    """Turns view gestures into selections and undo commands."""
+    """Turns view gestures into selections and undo commands (a :class:`ViewController`)."""
 
     modeChanged = Signal(str)
     pendingChanged = Signal(object)
     """The before point of a correspondence being added (or None)."""
     hoverText = Signal(str)
+    hoverChanged = Signal(object)
+    """The point a click or a drag would act on now (a :class:`Selection`, maybe empty)."""
     message = Signal(str)
     contextRequested = Signal()
 
@@ -58,6 +87,7 @@ class EditTools(QObject):
         self.mode = "navigate"
         self.pending: tuple[float, float] | None = None
         self.marker_colour = "red"
+        self.hovered = Selection()
         self._drag: dict | None = None
         self._hover_key: tuple | None = None
 
@@ -68,6 +98,7 @@ class EditTools(QObject):
             raise ValueError(f"unknown mode {mode!r}")
         self.mode = mode
         self.set_pending(None)
+        self._set_hovered(Selection())
         self.modeChanged.emit(mode)
         self.message.emit(MODE_TITLES[mode])
 
@@ -119,8 +150,35 @@ class EditTools(QObject):
 
     # --- gestures (ViewController)
 
+    def press(self, pointer: Pointer) -> Gesture | None:
+        """The gesture of a left press on ``pointer.view`` (None without a session)."""
+        if self.model.session is None:
+            return None
+        return self._gesture(pointer)
+
+    def _gesture(self, press: Pointer) -> Gesture:
+        grabbed = False
+        if self.mode == "move" and press.view in SIDE_OF_VIEW:
+            grabbed = self.drag_begin(press.view, press.x, press.y, press.tol)
+        dragging = False
+        p = yield False
+        while p.kind == "move":
+            dragging = dragging or beyond_threshold(press, p)
+            if dragging and grabbed:
+                self.drag_move(p.view, p.x, p.y)
+            p = yield dragging and not grabbed
+        if grabbed:
+            if dragging:
+                self.drag_end(p.view, p.x, p.y)
+            else:
+                self._drag = None  # a click on a point: it stays selected, unmoved
+        elif not dragging:
+            self.click(press.view, press.x, press.y, Qt.MouseButton.LeftButton,
+                       press.modifiers, press.tol)
+
     def click(self, view: str, x: float, y: float, button: Qt.MouseButton,
               modifiers: Qt.KeyboardModifier, tol: float) -> None:
+        """A click (no drag) of ``button`` at ``(x, y)`` of ``view``."""
         if self.model.session is None:
             return
         side = SIDE_OF_VIEW.get(view)
@@ -175,6 +233,7 @@ class EditTools(QObject):
             self.message.emit("Click a before marker first")
 
     def drag_begin(self, view: str, x: float, y: float, tol: float) -> bool:
+        """Grab the point under ``(x, y)`` to move it (whatever the mode); False if none."""
         if self.model.session is None or view not in SIDE_OF_VIEW:
             return False
         hit = self.pick(view, x, y, tol)
@@ -183,52 +242,86 @@ class EditTools(QObject):
         side = SIDE_OF_VIEW[view]
         if hit.kind == "match":
             t = self.model.matches
-            self._drag = {"kind": "match", "index": hit.index, "side": side,
-                          "old": t.position(hit.index, side),
+            old = t.position(hit.index, side)
+            self._drag = {"kind": "match", "index": hit.index, "side": side, "old": old,
                           "edited": bool(t.edited[hit.index])}
         else:
             m = self.model.markers
             assert m is not None
-            self._drag = {"kind": "marker", "index": hit.index, "side": side,
-                          "old": m.position(side, hit.index)}
+            old = m.position(side, hit.index)
+            self._drag = {"kind": "marker", "index": hit.index, "side": side, "old": old}
+        # the point keeps its offset from the pointer: a grab off its centre does not jump
+        self._drag["offset"] = (old[0] - x, old[1] - y)
+        self._set_hovered(Selection())
         self.model.select(hit)
         return True
+
+    def _dragged_to(self, x: float, y: float) -> tuple[float, float]:
+        assert self._drag is not None
+        ox, oy = self._drag["offset"]
+        return (x + ox, y + oy)
 
     def drag_move(self, view: str, x: float, y: float) -> None:
         d = self._drag
         if d is None:
             return
+        xy = self._dragged_to(x, y)
         if d["kind"] == "match":
-            self.model.drag_match(d["index"], d["side"], (x, y))
+            self.model.drag_match(d["index"], d["side"], xy)
         else:
-            self.model.drag_marker(d["side"], d["index"], (x, y))
+            self.model.drag_marker(d["side"], d["index"], xy)
 
     def drag_end(self, view: str, x: float, y: float) -> None:
-        d, self._drag = self._drag, None
+        d = self._drag
         if d is None:
             return
-        new = (x, y)
+        new = self._dragged_to(x, y)
+        self._drag = None
+        if new == d["old"]:
+            return
         if d["kind"] == "match":
-            if new == d["old"]:
-                return
             self.model.undo.push(cmd.MoveMatch(self.model, d["index"], d["side"], d["old"], new,
                                                d["edited"]))
         else:
-            if new == d["old"]:
-                return
             self.model.undo.push(cmd.MoveMarker(self.model, d["side"], d["index"], d["old"], new))
 
     @property
     def dragging(self) -> bool:
         return self._drag is not None
 
+    # --- hover
+
     def hover(self, view: str, x: float, y: float, tol: float) -> None:
+        """Describe the point under the pointer; ring it where a click or a drag acts on it."""
         hit = self.pick(view, x, y, tol)
+        acts = (self.mode in ("navigate", "move")
+                or (self.mode == "pair_markers" and hit.kind == "marker"))
+        self._set_hovered(hit if acts else Selection())
         key = (hit.kind, hit.index, hit.side)
         if key == self._hover_key:
             return
         self._hover_key = key
         self.hoverText.emit(self.describe(hit))
+
+    def _set_hovered(self, sel: Selection) -> None:
+        if sel != self.hovered:
+            self.hovered = sel
+            self.hoverChanged.emit(sel)
+
+    def cursor(self, view: str) -> Qt.CursorShape:
+        """Open hand over a point that a drag would move, closed while moving it, a
+        cross where a click adds, a pointing hand over a marker to pair."""
+        if view not in SIDE_OF_VIEW or self.model.session is None:
+            return Qt.CursorShape.ArrowCursor
+        if self._drag is not None:
+            return Qt.CursorShape.ClosedHandCursor
+        if self.mode == "move" and not self.hovered.empty:
+            return Qt.CursorShape.OpenHandCursor
+        if self.mode in ("add_match", "add_marker"):
+            return Qt.CursorShape.CrossCursor
+        if self.mode == "pair_markers" and self.hovered.kind == "marker":
+            return Qt.CursorShape.PointingHandCursor
+        return Qt.CursorShape.ArrowCursor
 
     # --- descriptions
 
