@@ -212,6 +212,67 @@ def demo(
         out_console.print(f"  {line}")
 
 
+@app.command()
+@_guarded
+def simulate(
+    before: Path = typer.Argument(..., help="photo before skirting"),
+    after: Path = typer.Argument(..., help="photo after skirting"),
+    out: Path = typer.Option(..., "-o", "--out", help="output folder"),
+    particles: int = typer.Option(50_000, help="particles in the fleece (thesis: 50,000)"),
+    device: str = typer.Option("cpu", help="cpu | cuda | cuda:N"),
+    params: Optional[Path] = typer.Option(None, "--params", help="material parameters JSON"),
+    pull: str = typer.Option("auto", help="auto (inferred from a registration) or a pull JSON"),
+    frames: int = typer.Option(20, help="frames recorded after the rest state"),
+    registration: Optional[Path] = typer.Option(
+        None, help="a `woolview register` output folder for --pull auto (default: the pair is "
+        "registered with the dense preset first)"),
+    dim: int = typer.Option(2, help="2 (plane stress sheet) or 3 (slab)"),
+    mesh: Optional[Path] = typer.Option(None, help="a fleece scan (.ply/.obj/.stl); implies 3D"),
+    seed: int = typer.Option(0, help="particle seed (the same seed gives the same files)"),
+    quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
+) -> None:
+    """Simulate the pull that tore the fleece (AnisoMPM fracture on Warp) and write the frames,
+    tracks, damage, deformed mesh and a report to OUT."""
+    from .physics import run_simulation
+
+    reg = None
+    if registration is not None:
+        reg = _registration_arrays(registration)
+    elif pull == "auto":
+        from .core.config import preset
+        from .io.images import load_pair
+        from .physics import RegistrationArrays
+        from .pipeline import register as register_pair
+
+        with _StageProgress(enabled=not quiet) as bar:
+            r = register_pair(load_pair(before, after), preset("dense"), progress=bar)
+        c = r.correspondences
+        reg = RegistrationArrays(r.removed, r.before_mask, r.after_mask, c.before_xy, c.after_xy)
+    with _output_folder(out, inputs=(before, after)):
+        with _StageProgress(enabled=not quiet) as bar:
+            res = run_simulation(
+                before, after, out, particles=particles, device=device, params=params,
+                pull=pull if pull == "auto" else Path(pull), frames=frames, dim=dim, mesh=mesh,
+                registration=reg, seed=seed, progress=bar)
+    rep = res["report"]
+    sim = rep["simulation"]
+    out_console.print(
+        f"{rep['pair']}: {sim['particles']} particles, {sim['substeps']} substeps on "
+        f"{sim['device']} in {sim['run_seconds']:.1f} s, "
+        f"{100 * rep['damage']['fraction_over_0.5']:.1f}% of the wool torn")
+    out_console.print(f"wrote {out}/ ({', '.join(Path(p).name for p in res['files'].values())})")
+
+
+def _registration_arrays(folder: Path):
+    """The pull-inference input of a verified register folder."""
+    from .outputs import load_result
+    from .physics import registration_from_maps
+
+    a = load_result(folder).arrays
+    return registration_from_maps(a["map_x"], a["map_y"], a["removed"], a["before_mask"],
+                                  a["after_mask"])
+
+
 @app.command("eval")
 @_guarded
 def eval_(
