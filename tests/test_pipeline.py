@@ -114,6 +114,7 @@ def test_registration_repeats_exactly():
     np.testing.assert_array_equal(a.map_x, b.map_x)
 
 
+@pytest.mark.filterwarnings("ignore:dense model was trained")  # half-resolution cells
 @pytest.mark.parametrize("method", ["ed", "tps", "affine"])
 def test_dense_preset_honours_the_configured_model(method):
     """The dense matches are fitted by the model the configuration names, and the report
