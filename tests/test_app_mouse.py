@@ -169,3 +169,17 @@ def test_a_shaky_click_is_still_a_click(qtbot, window):
     drag(qtbot, window, "before", *m.matches.position(i, "before"), 3, 2, steps=2)
     assert m.selection == Selection("match", i, "before")
     assert _centre(window.before_view.vb) == pytest.approx(c0)
+
+
+def test_an_edit_that_is_no_drag_shows_a_preview_first(qtbot, window):
+    opened_with_result(qtbot, window)
+    m = window.model
+    i = lonely_handle(window)
+    shown = []
+    window.displayUpdated.connect(lambda out: shown.append((out.generation, out.preview)))
+    click(qtbot, window, "before", *m.matches.position(i, "before"))
+    qtbot.keyClick(window, Qt.Key_D)  # deactivate: the solver is rebuilt
+    wait_final_solve(qtbot, window)
+    gen = m._generation
+    assert [p for g, p in shown if g == gen] == [True, False]
+    assert m.output.rebuilt and not m.matches.active[i]

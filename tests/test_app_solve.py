@@ -36,6 +36,7 @@ def _request(result, gen=1, preview=False, shift=(0.0, 0.0), index=0):
 
 def test_display_scale():
     assert display_scale((514, 1232), 16) == 1
+    assert display_scale((1028, 2464), 16, max_side=700) == 4  # a drag's preview of fleece00
     assert display_scale((1028, 2464), 16) == 2
     assert display_scale((1028, 2464), 12) == 2
     assert display_scale((3000, 6000), 16) == 8  # 6000/4 > 1400, and 5 does not divide 16
@@ -74,10 +75,17 @@ def test_move_resolves_warm_and_add_rebuilds():
     engine = SolveEngine(pair, result)
     out = engine.solve(_request(result, preview=True, shift=(10.0, 0.0)))
     assert out.preview and not out.rebuilt and out.result is None
-    assert out.warped.shape[:2] == pair.shape and out.removed.any() and out.lines
+    # a preview is mapped coarser than the display (1/2 for the 1232 px sample) and has
+    # no residuals; its line is in full-resolution pixels all the same
+    assert engine.scale == 1 and engine.preview_scale == out.scale == 2
+    assert out.warped.shape[:2] == (257, 616) and out.removed.any() and out.lines
+    assert len(out.residual) == 0
     assert out.iterations <= 2
     full = engine.solve(_request(result, gen=2, shift=(10.0, 0.0)))
     assert not full.preview and full.result is not None
+    from woolview.skirting import distance_between_lines
+
+    assert np.median(distance_between_lines(out.lines, full.lines)) < 2.0  # full-res pixels
     assert full.result.deformation is engine.deformation
     p = result.matches.before_xy[:1]
     q0 = result.deformation.transform(p)[0]
@@ -123,6 +131,6 @@ def test_non_mesh_models_are_refitted():
     engine = SolveEngine(pair, rigid)
     assert not engine.is_arap
     out = engine.solve(_request(rigid, preview=True, shift=(3.0, 0.0)))
-    assert out.rebuilt and out.warped.shape[:2] == pair.shape
+    assert out.rebuilt and out.warped.shape[:2] == (257, 616)
     full = engine.solve(_request(rigid, gen=2, shift=(3.0, 0.0)))
     assert full.result is not None and full.result.deformation.name == "affine"

@@ -160,17 +160,22 @@ class SessionModel(QObject):
     # --- re-solving
 
     def request_solve(self, preview: bool = False) -> None:
-        """Ask for a new deformation for the current active matches (coalesced)."""
+        """Ask for a new deformation for the current active matches (coalesced).
+
+        A full solve after an edit that was not a drag shows a coarse preview
+        first; after a drag, the drag's last preview is already on screen.
+        """
         if self.engine is None or self.session is None:
             return
         t = self.session.matches
         idx = t.handle_index()
         self._generation += 1
         self.solveStarted.emit(preview)
+        staged = not preview and not (self.output is not None and self.output.preview)
         self._thread.submit(SolveRequest(
             self._generation, t.before_xy[idx].copy(), t.after_xy[idx].copy(),
             t.before_xy.copy(), t.after_xy.copy(), preview, t.origin[idx].copy(),
-            t.weight[idx].copy(),
+            t.weight[idx].copy(), staged,
         ))
 
     @property

@@ -9,10 +9,13 @@ any other edit rebuilds it on the same mesh (``ARAPDeformation.refit``); other
 models are fitted anew.
 
 A *preview* request (sent while a handle is being dragged) stops the solve
-early and maps the wool at the display resolution only
-(:func:`woolview.fitting.map_wool` with ``scale``); the final request, sent when
-the drag ends, solves to the configured tolerance at full resolution and yields
-a new :class:`~woolview.fitting.RegistrationResult`.
+early and maps the wool coarsely (:func:`woolview.fitting.map_wool` with the
+engine's :attr:`~SolveEngine.preview_scale`, coarser than the display's), with
+no residuals; the final request, sent when the drag ends, solves to the
+configured tolerance at full resolution and yields a new
+:class:`~woolview.fitting.RegistrationResult`. A final request after an edit
+that was not a drag can ask for a preview first (``staged``), so the user sees
+the edit's effect before the full solve is done.
 """
 
 from __future__ import annotations
@@ -34,10 +37,16 @@ PREVIEW_MAX_SIDE = 1400
 """The display maps are computed at 1/k resolution, the smallest k bringing the
 long side of the image under this (k divides the mesh spacing)."""
 
-PREVIEW_ITERATIONS = 2
+PREVIEW_DRAG_MAX_SIDE = 700
+"""Previews while dragging are mapped at 1/k resolution, the smallest k bringing the
+long side under this (k divides the mesh spacing): 1/4 for a 2464 px photo."""
+
+PREVIEW_ITERATIONS = 1
 PREVIEW_TOL = 0.1
 """A drag previews after at most this many warm-started iterations (each move
-starts from the previous one, and the release solves to the configured tolerance)."""
+starts from the previous one, and the release solves to the configured tolerance).
+On fleece00 one iteration after a 23 px move of a handle leaves the map within
+0.22 px of the converged one: less than a pixel of the 1/4 preview."""
 
 
 @dataclass
@@ -52,6 +61,8 @@ class SolveRequest:
     preview: bool = False
     handles_origin: np.ndarray | None = None
     handles_weight: np.ndarray | None = None
+    staged: bool = False
+    """A final request whose worker shows a preview first (an edit that was no drag)."""
 
     @property
     def handles(self) -> Matches:
@@ -73,6 +84,7 @@ class SolveOutput:
     removed: np.ndarray
     lines: list[np.ndarray]
     residual: np.ndarray
+    """One per row of the request's matches; empty for a preview."""
     result: RegistrationResult | None = None
     seconds: dict[str, float] = field(default_factory=dict)
     rebuilt: bool = False
@@ -103,7 +115,8 @@ class SolveEngine:
 
     def __init__(self, pair: ImagePair, result: RegistrationResult,
                  config: RegistrationConfig | None = None,
-                 max_side: int = PREVIEW_MAX_SIDE) -> None:
+                 max_side: int = PREVIEW_MAX_SIDE,
+                 preview_max_side: int = PREVIEW_DRAG_MAX_SIDE) -> None:
         SolveEngine._next_id += 1
         self.engine_id = SolveEngine._next_id
         self.pair = pair
@@ -111,7 +124,12 @@ class SolveEngine:
         self.config = config or result.config
         self.deformation = result.deformation
         mesh = getattr(self.deformation, "mesh", None)
-        self.scale = display_scale(pair.shape, getattr(mesh, "spacing", None), max_side)
+        spacing = getattr(mesh, "spacing", None)
+        self.scale = display_scale(pair.shape, spacing, max_side)
+        """Downsampling of the pictures of a full solve (the display's)."""
+        self.preview_scale = max(self.scale, display_scale(pair.shape, spacing, preview_max_side))
+        """Downsampling of a preview's map, removed wool and warped photo."""
+        self.preview_iterations = PREVIEW_ITERATIONS
 
     @property
     def is_arap(self) -> bool:
@@ -158,7 +176,7 @@ class SolveEngine:
         previous = self.deformation
         deformation = fit_deformation(
             handles, full.before_mask, self.config, warm_start=previous,
-            iterations=PREVIEW_ITERATIONS if req.preview else dc.iterations,
+            iterations=self.preview_iterations if req.preview else dc.iterations,
             tol=PREVIEW_TOL if req.preview else dc.tol, cancel=cancel)
         seconds["solve"] = time.perf_counter() - t
         reused = (isinstance(deformation, ARAPDeformation) and isinstance(previous, ARAPDeformation)
@@ -166,30 +184,31 @@ class SolveEngine:
         n_iter = getattr(deformation, "iterations", 0)
         self.deformation = deformation
         check_cancel(cancel)
-        k = self.scale
-        result = None
         if req.preview:
+            k = self.preview_scale
             wool = map_wool(deformation, full.before_mask, full.after_mask, self.config.skirting,
                             scale=k, timings=seconds)
             t = time.perf_counter()
             warped = warp_to_before(self.pair.after, wool.map_x, wool.map_y)
-            removed = wool.removed
             seconds["warp"] = time.perf_counter() - t
-        else:
-            wool = map_wool(deformation, full.before_mask, full.after_mask, self.config.skirting,
-                            timings=seconds, cancel=cancel)
-            t = time.perf_counter()
-            warped = warp_to_before(self.pair.after, np.ascontiguousarray(wool.map_x[::k, ::k]),
-                                    np.ascontiguousarray(wool.map_y[::k, ::k]))
-            removed = np.ascontiguousarray(wool.removed[::k, ::k])
-            seconds["warp"] = time.perf_counter() - t
-            result = dataclasses.replace(
-                full, correspondences=handles, deformation=deformation, map_x=wool.map_x,
-                map_y=wool.map_y, removed=wool.removed, skirting_line=wool.skirting_line,
-            )
+            return SolveOutput(req.generation, True, k, deformation, warped, wool.removed,
+                               wool.skirting_line, np.zeros(0), None, seconds, not reused,
+                               n_iter, self.engine_id, time.perf_counter())
+        k = self.scale
+        wool = map_wool(deformation, full.before_mask, full.after_mask, self.config.skirting,
+                        timings=seconds, cancel=cancel)
+        t = time.perf_counter()
+        warped = warp_to_before(self.pair.after, np.ascontiguousarray(wool.map_x[::k, ::k]),
+                                np.ascontiguousarray(wool.map_y[::k, ::k]))
+        removed = np.ascontiguousarray(wool.removed[::k, ::k])
+        seconds["warp"] = time.perf_counter() - t
+        result = dataclasses.replace(
+            full, correspondences=handles, deformation=deformation, map_x=wool.map_x,
+            map_y=wool.map_y, removed=wool.removed, skirting_line=wool.skirting_line,
+        )
         t = time.perf_counter()
         residual = self.residual(deformation, req.all_before, req.all_after)
         seconds["residual"] = time.perf_counter() - t
-        return SolveOutput(req.generation, req.preview, k, deformation, warped, removed,
+        return SolveOutput(req.generation, False, k, deformation, warped, removed,
                            wool.skirting_line, residual, result, seconds, not reused, n_iter,
                            self.engine_id, time.perf_counter())

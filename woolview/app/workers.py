@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import traceback
 from collections.abc import Callable
@@ -102,7 +103,8 @@ class SolveThread(QThread):
 
     :meth:`submit` replaces any request still waiting. A full solve is abandoned
     as soon as a newer request arrives (the solve checks between steps), so a
-    drag that resumes right after a release never waits for the full solve.
+    drag that resumes right after a release never waits for the full solve. A
+    ``staged`` request is answered twice: a preview, then the full solve.
     """
 
     solved = Signal(object)
@@ -154,8 +156,16 @@ class SolveThread(QThread):
             try:
                 if engine is None:
                     continue
+                rebuilt = False
+                if request.staged and not request.preview:
+                    first = engine.solve(dataclasses.replace(request, preview=True))
+                    self.solved.emit(first)
+                    rebuilt = first.rebuilt
+                    if self._newer_waiting():
+                        continue
                 cancel = (lambda: False) if request.preview else self._newer_waiting
                 out = engine.solve(request, cancel=cancel)
+                out.rebuilt = out.rebuilt or rebuilt
             except Cancelled:
                 continue
             except BaseException as exc:  # shown to the user; the thread lives on

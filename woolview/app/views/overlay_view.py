@@ -28,7 +28,8 @@ class OverlayView(PhotoView):
         self.blend = 0.5
         self.show_warped = True
         self.checker_px = 64
-        self._before_small: np.ndarray | None = None
+        self._before: np.ndarray | None = None
+        self._before_small: dict[int, np.ndarray] = {}
         self._after_small: np.ndarray | None = None
         self._warped: np.ndarray | None = None
         self._full: tuple[int, int] | None = None
@@ -40,7 +41,8 @@ class OverlayView(PhotoView):
     def set_photos(self, before: np.ndarray, after: np.ndarray, scale: int) -> None:
         self.set_image(before, fit=self.image_shape is None)
         self._full = before.shape[:2]
-        self._before_small = np.ascontiguousarray(before[::scale, ::scale])
+        self._before = before
+        self._before_small = {}
         self._after_small = np.ascontiguousarray(after[::scale, ::scale])
         self._warped = None
         self.refresh()
@@ -84,6 +86,13 @@ class OverlayView(PhotoView):
             return self._after_small
         return self._warped
 
+    def _before_at(self, k: int) -> np.ndarray:
+        """The before photo at 1/k resolution (kept: previews and results differ in k)."""
+        if k not in self._before_small:
+            assert self._before is not None
+            self._before_small[k] = np.ascontiguousarray(self._before[::k, ::k])
+        return self._before_small[k]
+
     def _flick(self) -> None:
         self._flicker_on = not self._flicker_on
         self.top.setVisible(self._flicker_on)
@@ -93,10 +102,10 @@ class OverlayView(PhotoView):
         if top is None or self._full is None:
             self.top.clear()
             return
-        if self.mode == "checker" and self._before_small is not None:
-            base = self._before_small
+        if self.mode == "checker" and self._before is not None:
             h, w = top.shape[:2]
-            k = max(1, self._full[1] // w)
+            k = max(1, -(-self._full[1] // w))
+            base = self._before_at(k)
             tile = max(2, self.checker_px // k)
             yy, xx = np.ogrid[:h, :w]
             cells = ((yy // tile + xx // tile) % 2).astype(bool)
