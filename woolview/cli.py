@@ -294,6 +294,14 @@ def eval_(
     held_out_models: Optional[Path] = typer.Option(
         None, "--held-out-models", help="a dense model trained with --leave-one-out: each "
         "fleece is scored with the model trained without it"),
+    workers: Optional[int] = typer.Option(
+        None, "--workers", help="local Dask worker processes (0: this process, one task at "
+        "a time; default: sized to the machine)"),
+    threads_per_worker: int = typer.Option(1, "--threads-per-worker",
+                                           help="tasks each local worker runs at a time"),
+    scheduler: Optional[str] = typer.Option(
+        None, "--scheduler", help="address of a running Dask scheduler (tcp://HOST:PORT) "
+        "instead of a local cluster"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
 ) -> None:
     """Run methods on every pair, score them against the markers and write a report."""
@@ -316,12 +324,15 @@ def eval_(
     bar = Progress(TextColumn("{task.description:<40}"), BarColumn(),
                    TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
                    console=console, disable=quiet)
-    with _output_folder(out), bar:
+    with _output_folder(out), _executor(workers, threads_per_worker, scheduler, None,
+                                        max_workers=len(found) * len(specs),
+                                        quiet=quiet) as executor, bar:
         task = bar.add_task("eval", total=1.0)
         results = run_report(
             found, specs, out, ablations=names, overlays=overlays,
             synthetic_seeds=list(range(synthetic)), held_out_models=held_out_models,
             progress=lambda text, frac: bar.update(task, description=text[:40], completed=frac),
+            executor=executor,
         )
     out_console.print(f"evaluated {len(found)} pairs; wrote {out}/ (results.csv, summary.md, plots)")
     for m, s in results["methods"].items():
@@ -333,6 +344,83 @@ def eval_(
         n = len(found)
         _fail(f"no method succeeded on {'the pair' if n == 1 else f'any of the {n} pairs'}; "
               f"the errors are in {out / 'results.csv'}")
+
+
+@contextmanager
+def _executor(workers: Optional[int], threads_per_worker: int, scheduler: Optional[str],
+              memory_limit: Optional[str], *, max_workers: int, task_bytes: int = 0,
+              quiet: bool = False) -> Iterator[object]:
+    """The executor the options ask for (:func:`woolview.executor.make_executor`), said
+    where it runs and its dashboard, and closed after the command."""
+    from .executor import make_executor
+
+    executor = make_executor(workers, threads_per_worker=threads_per_worker,
+                             scheduler=scheduler, memory_limit=memory_limit,
+                             task_bytes=task_bytes, max_workers=max_workers)
+    with executor:
+        if not quiet:
+            console.print(f"running on {escape(executor.describe())}", highlight=False)
+            if executor.dashboard_link:
+                console.print(f"Dask dashboard: {executor.dashboard_link}", highlight=False)
+        yield executor
+
+
+@app.command()
+@_guarded
+def batch(
+    source: Path = typer.Argument(
+        ..., help="dataset folder (fleeceNN/SS_00.png ...) or a CSV of before,after[,name] "
+        "photo paths"),
+    out: Path = typer.Option(..., "-o", "--out", help="output folder (a folder per pair)"),
+    preset_name: str = typer.Option("sparse", "--preset", help="rigid | sparse | dense"),
+    config_file: Optional[Path] = typer.Option(None, "--config", help="configuration JSON"),
+    workers: Optional[int] = typer.Option(
+        None, "--workers", help="local Dask worker processes (0: this process, one pair at "
+        "a time; default: sized to the machine's cores and memory)"),
+    threads_per_worker: int = typer.Option(1, "--threads-per-worker",
+                                           help="pairs each local worker registers at a time"),
+    memory_limit: Optional[str] = typer.Option(
+        None, "--memory-limit", help="memory per local worker, e.g. 4GiB (default: the "
+        "machine's shared by the workers); a worker past it is restarted"),
+    scheduler: Optional[str] = typer.Option(
+        None, "--scheduler", help="address of a running Dask scheduler (tcp://HOST:PORT) "
+        "instead of a local cluster"),
+    resume: bool = typer.Option(
+        False, "--resume", help="skip pairs already finished in OUT from the same photos and "
+        "configuration"),
+    quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
+) -> None:
+    """Register every pair of a dataset or list: a register folder per pair, batch.csv and
+    batch_summary.json in OUT."""
+    from rich.progress import MofNCompleteColumn, TimeRemainingColumn
+
+    from .batch import BATCH_CSV, BATCH_SUMMARY, PAIR_MEMORY_BYTES, pairs_from_source, run_batch
+
+    cfg = _build_config(preset_name, None, None, None, config_file, None)
+    pairs = pairs_from_source(source)
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                   TextColumn("{task.fields[counts]}"), TimeRemainingColumn(),
+                   TimeElapsedColumn(), console=console, disable=quiet)
+
+    def show(state) -> None:
+        bar.update(task, completed=state.finished, counts=(
+            f"ok {state.ok}  failed {state.failed}  skipped {state.skipped}  "
+            f"running {state.running}"))
+
+    with _output_folder(out), _executor(workers, threads_per_worker, scheduler, memory_limit,
+                                        max_workers=len(pairs), task_bytes=PAIR_MEMORY_BYTES,
+                                        quiet=quiet) as executor, bar:
+        task = bar.add_task("pairs", total=len(pairs), counts="")
+        summary = run_batch(source, out, cfg, executor=executor, resume=resume, progress=show)
+    out_console.print(
+        f"{summary['n_pairs']} pairs: {summary['ok']} registered, {summary['failed']} failed, "
+        f"{summary['skipped']} already done, in {summary['wall_seconds']:.1f} s "
+        f"({summary['pairs_per_minute']:.1f} pairs/min)")
+    for f in summary["failures"]:
+        out_console.print(f"  failed {f['pair']}: {' '.join(str(f['error']).split())}")
+    out_console.print(f"wrote {out}/ ({BATCH_CSV}, {BATCH_SUMMARY}, a folder per pair)")
+    if summary["ok"] + summary["skipped"] == 0:
+        _fail(f"no pair could be registered; the errors are in {out / BATCH_CSV}")
 
 
 @app.command("train-dense")

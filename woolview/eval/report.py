@@ -8,6 +8,7 @@ import numpy as np
 
 from ..core.atomic import atomic_write_json, atomic_write_text
 from ..core.progress import CancelArg
+from ..executor import Executor
 from ..io.dataset import DatasetPair
 from ..io.images import load_image
 from ..segment import segment_fleece
@@ -95,19 +96,25 @@ def run_report(
     held_out_models: str | Path | None = None,
     progress: ProgressFn | None = None,
     cancel: CancelArg = None,
+    executor: Executor | None = None,
 ) -> dict:
     """The whole evaluation: the method comparison, the requested ablations and,
-    for ``synthetic_seeds``, the same methods on generated pairs with exact truth."""
+    for ``synthetic_seeds``, the same methods on generated pairs with exact truth.
+
+    ``executor`` runs the pairs x methods of the comparison and of each ablation
+    (:func:`~woolview.eval.runner.evaluate`; default: this process); the synthetic
+    pairs, generated in memory, run here."""
     out = Path(out)
     sections = []
     main = evaluate(pairs, methods, progress=_sub(progress, "methods"), cancel=cancel,
-                    held_out_models=held_out_models)
+                    held_out_models=held_out_models, executor=executor)
     res = write_evaluation(main, out, title="Methods, pooled over all pairs", overlays=overlays)
     sections.append(res["summary"])
     results = {"methods": res["pooled"]}
     for name in ablations:
         labels = ablation_methods(name)
-        ev = evaluate(pairs, list(labels), progress=_sub(progress, name), cancel=cancel)
+        ev = evaluate(pairs, list(labels), progress=_sub(progress, name), cancel=cancel,
+                      executor=executor)
         sub = out / f"ablation_{name}"
         r = write_evaluation(ev, sub, title=f"Ablation: {name}", overlays=False)
         md = r["summary"].replace("| method |", "| variant |")

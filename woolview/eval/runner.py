@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import time
-import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -13,9 +13,12 @@ from typing import Callable
 import numpy as np
 
 from ..core.errors import Cancelled, WoolviewError
-from ..core.progress import CancelArg, check_cancel
+from ..core.progress import CancelArg
+from ..core.types import ImagePair
 from ..dense.model import held_out_model_path
+from ..executor import Executor, SerialExecutor, current_cancel, failure_message
 from ..io.dataset import DatasetPair
+from ..markers.match import MarkerCorrespondences
 from ..markers.truth import load_marker_truth
 from ..segment import edge_distance
 from .markers_error import MarkerErrors, marker_errors, summarise
@@ -93,6 +96,80 @@ def edge_match_count(matches, after_mask: np.ndarray, within: float = EDGE_PX) -
     return int(near_edge(matches.after_xy, after_mask, within).sum())
 
 
+@dataclass(frozen=True)
+class MethodJob:
+    """One (pair, method) task of :func:`evaluate`: paths and small arrays only, so it
+    travels to a worker; the worker reads the photos."""
+
+    pair: DatasetPair
+    method: str
+    truth: MarkerCorrespondences
+    dense_model: Path | None = None
+    on_output: Callable[[DatasetPair, object], None] | None = None
+    """Only with an in-process executor: the full output never leaves a worker."""
+
+
+def marker_truth_task(dp: DatasetPair) -> dict[str, object]:
+    """The marker ground truth of one pair (an executor task, run once per pair).
+
+    Returns
+    -------
+    ``{"truth": MarkerCorrespondences}``, or ``{"error": message}`` when the pair's
+    photos or marker photos cannot be used.
+    """
+    try:
+        pair, _ = _loaded_pair(dp, _mtimes(dp))
+        return {"truth": load_marker_truth(dp, clean=(pair.before, pair.after),
+                                           cancel=current_cancel())}
+    except WoolviewError as exc:
+        return {"error": str(exc)}
+
+
+def method_task(job: MethodJob) -> PairRun:
+    """One method on one pair, scored against the pair's marker truth (an executor task).
+
+    A failing method is a failed :class:`PairRun`, not an exception; a cancel raises.
+    """
+    dp, m = job.pair, job.method
+    t = time.perf_counter()
+    try:
+        pair, masks = _loaded_pair(dp, _mtimes(dp))
+        out = run_method(m, pair, masks, cancel=current_cancel(), dense_model=job.dense_model)
+    except Cancelled:
+        raise
+    except Exception as exc:  # recorded per pair: one failure must not end the run
+        return PairRun(dp.name, m, False, time.perf_counter() - t, error=failure_message(exc))
+    if job.on_output is not None:
+        job.on_output(dp, out)
+    mt = out.matches
+    edge = None if mt is None else near_edge(mt.after_xy, out.after_mask)
+    return PairRun(
+        dp.name, m, True, out.seconds,
+        n_matches=len(mt) if mt is not None else None,
+        n_putative=out.putative,
+        n_edge_matches=None if edge is None else int(edge.sum()),
+        markers=marker_errors(out.map_x, out.map_y, out.removed, job.truth),
+        matches_before_xy=None if mt is None else mt.before_xy,
+        matches_after_xy=None if mt is None else mt.after_xy,
+        matches_origin=None if mt is None else mt.origin,
+        matches_near_edge=edge,
+        timings=out.timings,
+    )
+
+
+def _mtimes(dp: DatasetPair) -> tuple[int, int]:
+    return tuple(p.stat().st_mtime_ns if p is not None and p.exists() else -1
+                 for p in (dp.before, dp.after))  # type: ignore[return-value]
+
+
+@functools.lru_cache(maxsize=1)
+def _loaded_pair(dp: DatasetPair, mtimes: tuple[int, int]) -> tuple[ImagePair, MaskCache]:
+    """The photos and shared fleece masks of the pair a process works on (its methods
+    come one after another): loaded and segmented once, one pair held at a time."""
+    pair = dp.load()
+    return pair, MaskCache(pair)
+
+
 def evaluate(
     pairs: list[DatasetPair],
     methods: list[str],
@@ -101,8 +178,14 @@ def evaluate(
     cancel: CancelArg = None,
     on_output: Callable[[DatasetPair, object], None] | None = None,
     held_out_models: str | Path | None = None,
+    executor: Executor | None = None,
 ) -> Evaluation:
     """Run every method on every pair; a failing method on one pair is recorded, not fatal.
+
+    The pairs' marker truths are one task per pair (:func:`marker_truth_task`), then
+    every (pair, method) is one task (:func:`method_task`) on ``executor``; the runs
+    come back in the order of ``pairs`` x ``methods`` whatever order the tasks end in,
+    so any executor gives the serial run's results.
 
     Parameters
     ----------
@@ -114,12 +197,22 @@ def evaluate(
         (:func:`woolview.dense.held_out_model_path`), so that no fleece is scored
         by a classifier that saw it. Every such model must exist.
     progress : callable(label, fraction), optional
-        Called before each (pair, method) with a ``"pair method"`` label.
+        Called after each (pair, method) with its ``"pair method"`` label, and with
+        ``"done", 1.0`` at the end.
+    cancel : CancelToken or callable, optional
+        Checked between tasks (and inside them in this process); raises ``Cancelled``.
     on_output : callable(pair, MethodOutput), optional
-        Sees each method's full output (dense maps) before it is dropped.
+        Sees each method's full output (dense maps) before it is dropped; needs an
+        in-process executor.
+    executor : Executor, optional
+        Where the tasks run (default :class:`~woolview.executor.SerialExecutor`).
     """
     for m in methods:
         validate_spec(m)
+    executor = executor or SerialExecutor()
+    if on_output is not None and not executor.in_process:
+        raise ValueError("on_output sees full method outputs, which stay on the workers: "
+                         "use an in-process executor (SerialExecutor) with it")
     models: dict[str, Path] = {}
     if held_out_models is not None:
         models = {dp.fleece: held_out_model_path(held_out_models, dp.fleece) for dp in pairs}
@@ -127,58 +220,36 @@ def evaluate(
         if missing:
             raise WoolviewError(f"held-out dense model(s) not found: {', '.join(missing)} "
                                 "(train them with woolview train-dense --leave-one-out)")
-    runs: list[PairRun] = []
+    runs: dict[tuple[str, str], PairRun] = {}
     truths: dict[str, object] = {}
     total = max(1, len(pairs) * len(methods))
-    done = 0
-    for dp in pairs:
-        check_cancel(cancel)
-        try:
-            pair = dp.load()
-            gt = load_marker_truth(dp, clean=(pair.before, pair.after), cancel=cancel)
-        except WoolviewError as exc:
-            for m in methods:
-                runs.append(PairRun(dp.name, m, False, 0.0, error=f"input: {exc}"))
-            done += len(methods)
-            continue
-        truths[dp.name] = gt
-        masks = MaskCache(pair)
-        for m in methods:
-            if progress:
-                progress(f"{dp.name} {m}", done / total)
-            check_cancel(cancel)
-            t = time.perf_counter()
-            try:
-                out = run_method(m, pair, masks, cancel=cancel,
-                                 dense_model=models.get(dp.fleece))
-            except Cancelled:
-                raise
-            except Exception as exc:  # recorded per pair: one failure must not end the run
-                msg = str(exc) if isinstance(exc, WoolviewError) else (
-                    f"{type(exc).__name__}: {exc} ({traceback.format_exc(limit=1).splitlines()[-1]})"
-                )
-                runs.append(PairRun(dp.name, m, False, time.perf_counter() - t, error=msg))
+    try:
+        for dp, got in executor.map_unordered(marker_truth_task, pairs, cancel=cancel,
+                                              label=lambda dp: dp.name):
+            error = failure_message(got) if isinstance(got, BaseException) else got.get("error")
+            if error is not None:
+                for m in methods:
+                    runs[(dp.name, m)] = PairRun(dp.name, m, False, 0.0, error=f"input: {error}")
             else:
-                if on_output is not None:
-                    on_output(dp, out)
-                mt = out.matches
-                edge = None if mt is None else near_edge(mt.after_xy, out.after_mask)
-                runs.append(PairRun(
-                    dp.name, m, True, out.seconds,
-                    n_matches=len(mt) if mt is not None else None,
-                    n_putative=out.putative,
-                    n_edge_matches=None if edge is None else int(edge.sum()),
-                    markers=marker_errors(out.map_x, out.map_y, out.removed, gt),
-                    matches_before_xy=None if mt is None else mt.before_xy,
-                    matches_after_xy=None if mt is None else mt.after_xy,
-                    matches_origin=None if mt is None else mt.origin,
-                    matches_near_edge=edge,
-                    timings=out.timings,
-                ))
-            done += 1
+                truths[dp.name] = got["truth"]
+        jobs = [MethodJob(dp, m, truths[dp.name], models.get(dp.fleece),
+                          on_output if executor.in_process else None)
+                for dp in pairs if dp.name in truths for m in methods]
+        for job, got in executor.map_unordered(method_task, jobs, cancel=cancel,
+                                               label=lambda j: f"{j.pair.name} {j.method}"):
+            if isinstance(got, BaseException):
+                got = PairRun(job.pair.name, job.method, False, 0.0, error=failure_message(got))
+            runs[(job.pair.name, job.method)] = got
+            if progress:
+                progress(f"{job.pair.name} {job.method}", len(runs) / total)
+    finally:
+        if executor.in_process:
+            _loaded_pair.cache_clear()  # the last pair's photos are not kept after the run
     if progress:
         progress("done", 1.0)
-    return Evaluation(list(methods), runs, truths, {p.name: p for p in pairs})
+    return Evaluation(list(methods), [runs[(dp.name, m)] for dp in pairs for m in methods],
+                      {dp.name: truths[dp.name] for dp in pairs if dp.name in truths},
+                      {p.name: p for p in pairs})
 
 
 CSV_FIELDS = [
