@@ -62,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from PySide6.QtWidgets import QApplication
 
+    from . import crash_guard
     from .main_window import MainWindow
     from .style import apply_dark_theme
 
@@ -70,11 +71,19 @@ def main(argv: list[str] | None = None) -> int:
     app.setOrganizationName("woolview")
     apply_dark_theme(app)  # type: ignore[arg-type]
     window = MainWindow()
+    previous_hook = crash_guard.install(window.show_error)
     if args.preset:
         window.run_panel.preset.setCurrentText(args.preset)
+    window.fit_to_screen()
     window.show()
-    if args.sample:
-        window.open_sample(run=True)
-    elif args.inputs:
-        window.open_input(args.inputs, run=args.run)
-    return int(app.exec())
+    try:
+        if args.sample:
+            window.open_sample(run=True)
+        elif args.inputs:
+            window.open_input(args.inputs, run=args.run)
+    except Exception as exc:  # noqa: BLE001 (tell the user; the window stays)
+        window.show_error("Cannot open", *crash_guard.describe_unexpected(exc))
+    try:
+        return int(app.exec())
+    finally:
+        sys.excepthook = previous_hook

@@ -14,8 +14,10 @@ from ..core.errors import WoolviewError
 from ..io import dataset_pair_for, find_pair_in_folder, load_pair
 from ..project import Project
 from . import state
+from .crash_guard import describe_unexpected
 from .model import SessionModel
 from .panels import RunPanel
+from .project_fields import clean_summary
 from .prompts import Prompts
 from .session import Session
 from .task_controller import TaskController
@@ -53,8 +55,8 @@ class FileController(QObject):
         Switch between the views and the start page.
     ui_state : callable() -> dict
         What the display looks like (saved in the project's ``ui``).
-    apply_ui_state : callable(dict)
-        Restores it when a project opens.
+    apply_ui_state : callable(dict) -> list of str
+        Restores it when a project opens; returns what was damaged in it.
     confirm : bool
         Ask before unsaved changes are dropped.
     autosave_seconds : float
@@ -67,7 +69,7 @@ class FileController(QObject):
     def __init__(self, model: SessionModel, tasks: TaskController, run_panel: RunPanel,
                  prompts: Prompts, *, show_workspace: Callable[[], None],
                  show_start: Callable[[], None], ui_state: Callable[[], dict[str, Any]],
-                 apply_ui_state: Callable[[dict[str, Any]], None], confirm: bool = True,
+                 apply_ui_state: Callable[[Any], list[str]], confirm: bool = True,
                  autosave_seconds: float = 30.0, parent: QObject | None = None) -> None:
         super().__init__(parent)
         self.model = model
@@ -155,12 +157,18 @@ class FileController(QObject):
             images = project.marker_images
             if images and any(not Path(p).is_file() for p in images.values()):
                 images = None
+            summary, damaged = clean_summary(project.summary)
             session = Session(pair, project.config, project.matches, project.markers, images,
-                              project_path=project_path, summary=project.summary)
+                              project_path=project_path, summary=summary)
             self.run_panel.set_config(project.config)
         self.model.set_session(session)
         if project is not None:
-            self.apply_ui_state(project.ui)
+            damaged += self.apply_ui_state(project.ui)
+            if damaged:
+                self.prompts.show_error(
+                    "Parts of the project were ignored",
+                    f"{(project_path or Path(before)).name}: " + "; ".join(damaged)
+                    + ". The rest of the project is open.")
         self.show_workspace()
         app_settings().setValue("last_dir", str(Path(before).parent))
         if session.markers is None and session.marker_images:
@@ -174,10 +182,22 @@ class FileController(QObject):
         return True
 
     def open_project(self, path: Path) -> bool:
-        """Open a project file, offering a newer autosave of it."""
+        """Open a project file, offering a newer autosave of it; whatever is wrong
+        with the file is a message, never an exception."""
+        return self._guarded("Cannot open the project", self._open_project, Path(path))
+
+    def _guarded(self, title: str, fn: Callable[..., bool], *args: Any) -> bool:
+        try:
+            return fn(*args)
+        except WoolviewError as exc:
+            self.prompts.show_error(title, str(exc))
+        except Exception as exc:  # noqa: BLE001 (a damaged file must not crash the app)
+            self.prompts.show_error(title, *describe_unexpected(exc))
+        return False
+
+    def _open_project(self, path: Path) -> bool:
         if not self.guard_unsaved():
             return False
-        path = Path(path)
         try:
             auto = state.newer_autosave(path) if path.suffix == pj.SUFFIX else None
             if auto is not None and self.prompts.ask(
@@ -209,6 +229,9 @@ class FileController(QObject):
 
     def recover_session(self, autosave: Path) -> bool:
         """Open the autosave of a session that was never saved."""
+        return self._guarded("Cannot recover the session", self._recover_session, Path(autosave))
+
+    def _recover_session(self, autosave: Path) -> bool:
         try:
             project = state.load_autosave(autosave)
         except WoolviewError as exc:

@@ -14,6 +14,7 @@ from PySide6.QtWidgets import QSplitter
 from .layers import MarkerLayer, MatchLayers, SkirtingLayer, TintBuffer
 from .model import Selection, SessionModel
 from .panels import LayerPanel, OverlayPanel
+from .project_fields import OVERLAY_MODES, clean_ui
 from .views.error_view import ErrorView
 from .views.overlay_view import OverlayView
 from .views.link import RegionLink
@@ -22,7 +23,6 @@ from .views.photo_view import PhotoView, ViewController
 
 __all__ = ["OVERLAY_MODES", "LinkedViews"]
 
-OVERLAY_MODES = ("blend", "checker", "flicker")
 OVERLAY_SHARE = 0.64
 """The overlay's share of the lower row's width (the marker errors get the rest)."""
 LOWER_SHARE = 0.56
@@ -214,13 +214,15 @@ class LinkedViews(QObject):
             "blend": self.overlay.blend,
         }
 
-    def apply_ui_state(self, ui: dict[str, Any]) -> None:
-        """The inverse of :meth:`ui_state`; unknown or missing entries are left alone."""
-        for k, on in (ui.get("layers") or {}).items():
+    def apply_ui_state(self, ui: Any) -> list[str]:
+        """The inverse of :meth:`ui_state`; unknown, missing or damaged entries are
+        left alone (:func:`~.project_fields.clean_ui`). Returns what was damaged."""
+        clean, problems = clean_ui(ui)
+        for k, on in clean.get("layers", {}).items():
             if k in self.layer_panel.boxes:
-                self.layer_panel.boxes[k].setChecked(bool(on))
-        if ui.get("overlay_mode") in OVERLAY_MODES:
-            self.set_overlay_mode(ui["overlay_mode"])
-        blend = ui.get("blend")
-        if isinstance(blend, (int, float)) and not isinstance(blend, bool):
-            self.overlay_panel.slider.setValue(round(100 * float(blend)))
+                self.layer_panel.boxes[k].setChecked(on)
+        if "overlay_mode" in clean:
+            self.set_overlay_mode(clean["overlay_mode"])
+        if "blend" in clean:
+            self.overlay_panel.slider.setValue(round(100 * clean["blend"]))
+        return problems

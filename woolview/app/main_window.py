@@ -57,6 +57,7 @@ from .workers import Task
 __all__ = ["AUTOSAVE_SECONDS", "MainWindow", "sample_dir"]
 
 AUTOSAVE_SECONDS = 30.0
+DEFAULT_SIZE = (1600, 980)
 
 
 class MainWindow(QMainWindow):
@@ -77,7 +78,7 @@ class MainWindow(QMainWindow):
     def __init__(self, *, confirm: bool = True, autosave_seconds: float | None = None) -> None:
         super().__init__()
         self.setWindowTitle("woolview")
-        self.resize(1600, 980)
+        self.resize(*DEFAULT_SIZE)
         self.model = SessionModel(self)
         self.status = StatusLine(self.statusBar())
         self.prompts = DialogPrompts(self, self.statusBar())
@@ -169,6 +170,19 @@ class MainWindow(QMainWindow):
         sp.openRecent.connect(lambda p: files.open_project(Path(p)))
         sp.recover.connect(lambda p: files.recover_session(Path(p)))
         sp.exportDataset.connect(self.exports.export_dataset_dialog)
+
+    def fit_to_screen(self) -> None:
+        """The default size (1600 x 980), or the screen's free area where that is smaller
+        (a 1366 x 768 laptop): the window never opens larger than the screen."""
+        screen = self.screen() or QApplication.primaryScreen()
+        if screen is None:
+            return
+        avail = screen.availableGeometry()
+        w, h = min(DEFAULT_SIZE[0], avail.width()), min(DEFAULT_SIZE[1], avail.height())
+        self.resize(w, h)
+        self.move(avail.x() + (avail.width() - w) // 2, avail.y() + (avail.height() - h) // 2)
+        if (w, h) != DEFAULT_SIZE:
+            self.setWindowState(self.windowState() | Qt.WindowState.WindowMaximized)
 
     # ------------------------------------------------------------------ pages
 

@@ -1,0 +1,171 @@
+"""Projects in the app (issue 12, item 4): a damaged project file is a message,
+never a crash, whether opened from the command line or File > Open; the loader
+is fuzzed with wrong field types, truncation and wrong nesting."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pytestqt")
+
+from PySide6.QtWidgets import QApplication  # noqa: E402
+
+from tests.test_app_helpers import SAMPLE, _state_dir, window  # noqa: E402,F401
+from woolview.app import commands as cmd  # noqa: E402
+from woolview.app.main_window import MainWindow  # noqa: E402
+from woolview.app.prompts import DialogPrompts  # noqa: E402
+from woolview.core.tables import MatchRow  # noqa: E402
+
+ODD_VALUES = ("oops", 7, -1, 1.5e308, True, None, [], {}, [[1, 2], 3], {"a": [{"b": None}]},
+              "", math.nan)
+
+
+@pytest.fixture
+def project_doc(qtbot, window, tmp_path) -> tuple[Path, dict]:
+    """A small valid project (photos without marker photos, two manual matches,
+    two markers, display settings, a summary) and its document."""
+    folder = tmp_path / "pair"
+    folder.mkdir()
+    for name in ("before.png", "after.png"):
+        shutil.copy(SAMPLE / name, folder / name)
+    assert window.open_pair(folder / "before.png", folder / "after.png")
+    m = window.model
+    for b, a in (((600.0, 250.0), (604.0, 251.0)), ((700.0, 300.0), (703.0, 302.0))):
+        m.undo.push(cmd.AddMatch(m, MatchRow(b, a, origin="manual")))
+    window.tools.set_mode("add_marker")
+    window.tools.click("before", 500.0, 200.0, 1, 0, 3.0)  # type: ignore[arg-type]
+    window.tools.click("after", 502.0, 201.0, 1, 0, 3.0)  # type: ignore[arg-type]
+    m.session.summary = {"counts": {"features_before": 10, "features_after": 12},
+                         "stages": {"dense": {"matches": 3}}}
+    path = tmp_path / "good.woolview"
+    assert window.save_project(path)
+    window.close_session()
+    return path, json.loads(path.read_text())
+
+
+def _paths(node, prefix=()):
+    """Every path to an object entry or a list item (the first two of a list)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield (*prefix, k)
+            yield from _paths(v, (*prefix, k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node[:2]):
+            yield (*prefix, i)
+            yield from _paths(v, (*prefix, i))
+
+
+def _set(doc, path, value):
+    node = doc
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+
+
+def _get(doc, path):
+    for k in path:
+        doc = doc[k]
+    return doc
+
+
+def _mutants(doc: dict, n: int, seed: int = 0):
+    """``n`` damaged versions of ``doc`` as text: a field of another type, a field
+    deleted, a value nested one level too deep, the file cut short."""
+    rng = np.random.default_rng(seed)
+    paths = list(_paths(doc))
+    text = json.dumps(doc)
+    for k in range(n):
+        kind = ("type", "delete", "nest", "truncate")[k % 4]
+        if kind == "truncate":
+            yield kind, text[: int(rng.integers(0, len(text)))]
+            continue
+        d = copy.deepcopy(doc)
+        path = paths[int(rng.integers(len(paths)))]
+        if kind == "type":
+            _set(d, path, ODD_VALUES[int(rng.integers(len(ODD_VALUES)))])
+        elif kind == "delete":
+            node = _get(d, path[:-1])
+            del node[path[-1]]
+        else:
+            value = _get(d, path)
+            _set(d, path, [value] if rng.random() < 0.5 else {"value": value})
+        yield f"{kind} {'.'.join(map(str, path))}", json.dumps(d)
+
+
+def test_markers_oops_is_a_message_from_file_open(qtbot, window, project_doc, tmp_path):
+    path, doc = project_doc
+    doc["markers"] = "oops"
+    bad = tmp_path / "x.woolview"
+    bad.write_text(json.dumps(doc))
+    window.prompts.choose_open_file = lambda *a: bad
+    window.act["open_project"].trigger()  # File > Open
+    title, text = window.messages[-1]
+    assert title == "Cannot open the project" and "markers" in text and "\n" not in text
+    assert window.isVisible() and window.model.session is None
+
+
+def test_damaged_display_settings_are_ignored_with_a_message(qtbot, window, project_doc,
+                                                              tmp_path):
+    path, doc = project_doc
+    doc["ui"] = {"layers": [1, 2], "blend": 1e308, "overlay_mode": ["blend"]}
+    doc["summary"]["stages"] = "x"
+    bad = tmp_path / "y.woolview"
+    bad.write_text(json.dumps(doc))
+    assert window.open_project(bad)
+    title, text = window.messages[-1]
+    assert title == "Parts of the project were ignored"
+    assert "ui.layers" in text and "ui.blend" in text and "summary.stages" in text
+    assert len(window.model.matches) == 2 and window.model.markers.count("before") == 1
+
+
+def test_fuzzed_projects_never_crash_the_app(qtbot, window, project_doc, tmp_path):
+    path, doc = project_doc
+    opened = refused = 0
+    for k, (what, text) in enumerate(_mutants(doc, 48)):
+        bad = tmp_path / f"fuzz{k}.woolview"
+        bad.write_text(text)
+        n = len(window.messages)
+        ok = window.open_project(bad)  # raises nothing, whatever the file holds
+        assert isinstance(ok, bool), what
+        if ok:
+            opened += 1
+            assert window.model.session is not None, what
+        else:
+            refused += 1
+            assert len(window.messages) > n, what
+            title, message = window.messages[-1]
+            assert title == "Cannot open the project", what
+            assert message and "\n" not in message and "Traceback" not in message, what
+        QApplication.processEvents()
+    assert opened >= 5 and refused >= 20, (opened, refused)
+
+
+def test_the_command_line_shows_the_message_and_keeps_running(qtbot, project_doc, tmp_path,
+                                                              monkeypatch):
+    from woolview.app import main
+
+    path, doc = project_doc
+    doc["markers"] = "oops"
+    bad = tmp_path / "x.woolview"
+    bad.write_text(json.dumps(doc))
+    shown = []
+    monkeypatch.setattr(DialogPrompts, "show_error",
+                        lambda self, title, text, details="": shown.append((title, text)))
+
+    def exec_() -> int:  # the event loop: the window is up; close it and quit
+        for w in QApplication.topLevelWidgets():
+            if isinstance(w, MainWindow):
+                w.close()
+        return 0
+
+    monkeypatch.setattr(QApplication, "exec", staticmethod(exec_))
+    assert main([str(bad)]) == 0
+    assert [t for t, _ in shown] == ["Cannot open the project"]
+    assert "markers" in shown[0][1]
