@@ -169,3 +169,75 @@ def test_the_command_line_shows_the_message_and_keeps_running(qtbot, project_doc
     assert main([str(bad)]) == 0
     assert [t for t, _ in shown] == ["Cannot open the project"]
     assert "markers" in shown[0][1]
+
+
+# --- where saves and exports go (issue 12, item 5)
+
+
+def test_dialogs_never_propose_the_photos_folder_nor_overwrite_unasked(qtbot, window, tmp_path):
+    from tests.test_app_helpers import opened_with_result
+
+    opened_with_result(qtbot, window)  # the sample: its photos lie in the installation
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    window.files.places.home = docs
+    starts, answers, asked = [], [], []
+    window.prompts.choose_save_file = lambda cap, filt, start="": starts.append(start) or \
+        answers.pop(0)
+    window.prompts.ask = lambda title, text, buttons=("Yes", "No"): asked.append(text) or \
+        ("Cancel" if "cancel" in answers_kind else "Replace")
+    answers_kind = ["cancel"]
+
+    truth = SAMPLE / "skirting_line.geojson"
+    original = truth.read_bytes()
+    answers.append(truth)  # the user accepts a path onto the ground truth
+    window.act["export_geojson"].trigger()
+    assert Path(starts[-1]) == docs / "sample_skirting_line.geojson"
+    assert window.messages[-1][0] == "Cannot write there"
+    assert truth.read_bytes() == original and not window.tasks.in_flight("export")
+
+    existing = tmp_path / "out" / "line.geojson"
+    existing.parent.mkdir()
+    existing.write_text("keep me")
+    answers.append(existing)
+    window.act["export_geojson"].trigger()
+    assert asked and "line.geojson already exists" in asked[-1]
+    assert existing.read_text() == "keep me"  # the user said Cancel
+
+    answers_kind[0] = "replace"
+    answers.append(existing)
+    with qtbot.waitSignal(window.taskFinished, timeout=20000):
+        window.act["export_geojson"].trigger()
+    assert json.loads(existing.read_text())["type"] in ("Feature", "FeatureCollection")
+    answers.append(None)  # the next dialog starts in the folder last written to
+    window.act["export_svg"].trigger()
+    assert Path(starts[-1]).parent == existing.parent
+
+    # a project: the dialog starts where the last export went, not beside the photos
+    answers.append(tmp_path / "proj" / "mine")
+    (tmp_path / "proj").mkdir()
+    assert window.save_project(ask_path=True)
+    assert Path(starts[-1]).parent == existing.parent
+    assert (tmp_path / "proj" / "mine.woolview").is_file()
+    answers.append(None)
+    window.act["export_csv"].trigger()  # now the project's folder
+    assert Path(starts[-1]) == tmp_path / "proj" / "sample_correspondences.csv"
+
+
+def test_a_folder_export_asks_before_replacing_files(qtbot, window, tmp_path):
+    from tests.test_app_helpers import opened_with_result
+
+    opened_with_result(qtbot, window)
+    out = tmp_path / "export"
+    out.mkdir()
+    (out / "registration.npz").write_text("old")
+    window.prompts.choose_dir = lambda caption, start="": out
+    asked = []
+    window.prompts.ask = lambda title, text, buttons=("Yes", "No"): asked.append(text) or "Cancel"
+    window.act["export_all"].trigger()
+    assert "registration.npz" in asked[-1]
+    assert (out / "registration.npz").read_text() == "old" and not window.tasks.in_flight("export")
+    window.prompts.choose_dir = lambda caption, start="": SAMPLE
+    window.act["export_masks"].trigger()
+    assert window.messages[-1][0] == "Cannot write there"
+    assert not (SAMPLE / "before_mask.png").exists()

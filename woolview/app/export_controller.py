@@ -14,6 +14,7 @@ from . import jobs
 from .dialogs import DatasetExportDialog
 from .model import SessionModel
 from .panels import RunPanel
+from .places import EXPORT_FOLDER_FILES, Places
 from .prompts import Prompts
 from .task_controller import TaskController
 from .workers import Task
@@ -69,8 +70,10 @@ class ExportController:
     run_panel : RunPanel
         The current run settings (a dataset export may use them) and its progress.
     prompts : Prompts
-    last_dir : callable() -> str
-        Where the file dialogs start.
+    places : Places
+        Where the dialogs start and what must not be written.
+    may_write : callable(path, confirm=..., replaces=...) -> bool
+        Refuses the photos and the installation; confirms a replacement.
     show_workspace : callable()
         Shows the progress of a dataset export started from the start page.
     parent : QWidget
@@ -78,13 +81,14 @@ class ExportController:
     """
 
     def __init__(self, model: SessionModel, tasks: TaskController, run_panel: RunPanel,
-                 prompts: Prompts, last_dir: Callable[[], str],
+                 prompts: Prompts, places: Places, may_write: Callable[..., bool],
                  show_workspace: Callable[[], None], parent: QWidget) -> None:
         self.model = model
         self.tasks = tasks
         self.run_panel = run_panel
         self.prompts = prompts
-        self.last_dir = last_dir
+        self.places = places
+        self.may_write = may_write
         self.show_workspace = show_workspace
         self.parent = parent
 
@@ -111,15 +115,23 @@ class ExportController:
             self.prompts.show_error("Nothing to export", "This pair has no markers.")
             return None
         path = Path(path)
+        if not self.may_write(path, confirm=False):
+            return None
+
+        def done(_out: Any) -> None:
+            self.places.remember(path)
+            self.prompts.status(f"Exported to {path}", 8000)
+
         return self.tasks.start_task(
-            "export", lambda p, c: write_export(kind, path, inp, p, c),
-            lambda out: self.prompts.status(f"Exported to {path}", 8000), label="Export")
+            "export", lambda p, c: write_export(kind, path, inp, p, c), done, label="Export")
 
     def export_dataset(self, root: Path, out_dir: Path, config: RegistrationConfig | str,
                        marker_formats: tuple[str, ...] = ("csv", "json", "labelme", "cvat"),
-                       registrations: bool = True) -> Task:
+                       registrations: bool = True) -> Task | None:
         """Register every pair of the dataset at ``root`` and export into ``out_dir``."""
         cfg = preset(config) if isinstance(config, str) else config
+        if not self.may_write(Path(out_dir), confirm=False):
+            return None
 
         def done(summary: dict) -> None:
             n_ok, n_bad = len(summary["registered"]), len(summary["failed"])
@@ -139,17 +151,23 @@ class ExportController:
     # --- dialogs
 
     def export_file_dialog(self, kind: str) -> None:
+        """Ask where to write export ``kind``: a new file in the project's folder or the
+        last one written to; an existing file is replaced only if the user agrees."""
         if self.model.session is None:
             return
         default, filters = _FILE_EXPORTS[kind]
         path = self.prompts.choose_save_file("Export", filters,
-                                             str(Path(self.last_dir()) / default))
-        if path is not None:
+                                             str(self.places.propose_file(default)))
+        if path is not None and self.may_write(path):
             self.export(kind, path)
 
     def export_dir_dialog(self, kind: str) -> None:
-        d = self.prompts.choose_dir("Export into folder", self.last_dir())
-        if d is not None:
+        """Ask for the folder of a folder export; files it would replace are confirmed."""
+        d = self.prompts.choose_dir("Export into folder", str(self.places.output_dir()))
+        if d is None:
+            return
+        clashes = self.places.clashes(d, EXPORT_FOLDER_FILES[kind])
+        if self.may_write(d, confirm=bool(clashes), replaces=clashes):
             self.export(kind, d)
 
     def export_dataset_dialog(self) -> None:

@@ -17,6 +17,7 @@ from . import state
 from .crash_guard import describe_unexpected
 from .model import SessionModel
 from .panels import RunPanel
+from .places import Places
 from .project_fields import clean_summary
 from .prompts import Prompts
 from .session import Session
@@ -88,9 +89,13 @@ class FileController(QObject):
         self.autosave_timer.setInterval(max(1, int(self.autosave_seconds * 1000)))
         self.autosave_timer.timeout.connect(self.autosave_now)
         self.autosave_timer.start()
+        self.places = Places(lambda: model.session,
+                             lambda: app_settings().value("output_dir", None),
+                             lambda folder: app_settings().setValue("output_dir", folder))
+        """Where saves and exports go, and what they must not overwrite."""
 
     def last_dir(self) -> str:
-        """Where file dialogs start: the pair's folder, else the last one used."""
+        """Where the open dialogs start: the pair's folder, else the last one opened from."""
         s = self.model.session
         if s is not None and s.pair.before_path is not None:
             return str(s.pair.before_path.parent)
@@ -288,18 +293,29 @@ class FileController(QObject):
     # --- saving
 
     def save_project(self, path: Path | None = None, ask_path: bool = False) -> bool:
-        """Save the session (asking where when it has no project file yet, or ``ask_path``)."""
+        """Save the session (asking where when it has no project file yet, or ``ask_path``).
+
+        The dialog starts in the project's folder or the last one written to,
+        never the photos' folder; a chosen file that exists is replaced only
+        when the user says so, and the pair's photos and woolview's own
+        installation are never written.
+        """
         s = self.model.session
         if s is None:
             return False
-        if path is None and (ask_path or s.project_path is None):
-            start = str(s.project_path or Path(self.last_dir()) / f"{s.pair.name}{pj.SUFFIX}")
+        chosen = path is None and (ask_path or s.project_path is None)
+        if chosen:
+            start = s.project_path or self.places.propose_project()
             path = self.prompts.choose_save_file("Save project", "woolview projects (*.woolview)",
-                                                 start)
+                                                 str(start))
             if path is None:
                 return False
         target = Path(path) if path is not None else s.project_path
         assert target is not None
+        if target.suffix != pj.SUFFIX and not target.name.endswith(pj.AUTOSAVE_SUFFIX):
+            target = target.with_name(target.name + pj.SUFFIX)
+        if not self.may_write(target, confirm=chosen and target != s.project_path):
+            return False
         try:
             written = pj.save_project(target, s.to_project(self.ui_state()))
         except (WoolviewError, OSError, ValueError) as exc:
@@ -311,10 +327,31 @@ class FileController(QObject):
         s.project_path = written
         state.remove_autosave(state.autosave_path(written))
         state.add_recent(written)
+        self.places.remember(written)
         self.model.mark_saved()
         self.saved.emit(written)
         self.prompts.status(f"Saved {written}", 6000)
         return True
+
+    def may_write(self, path: Path, *, confirm: bool = True,
+                  replaces: list[str] | None = None) -> bool:
+        """Whether to write ``path``: never the photos or the installation; an existing
+        file (or, for a folder, the files ``replaces`` names) only if the user agrees."""
+        reason = self.places.refusal(path)
+        if reason is not None:
+            self.prompts.show_error("Cannot write there", reason)
+            return False
+        if not confirm:
+            return True
+        if replaces:
+            listed = ", ".join(replaces[:5]) + (f" and {len(replaces) - 5} more"
+                                                if len(replaces) > 5 else "")
+            text = f"{path} already holds {listed}. Replace them?"
+        elif path.is_file():
+            text = f"{path.name} already exists in {path.parent}. Replace it?"
+        else:
+            return True
+        return self.prompts.ask("Replace existing files?", text, ("Replace", "Cancel")) == "Replace"
 
     def autosave_now(self) -> Path | None:
         """Write the autosave copy if there are unsaved changes."""

@@ -112,7 +112,8 @@ class MainWindow(QMainWindow):
                 else os.environ.get("WOOLVIEW_AUTOSAVE_SECONDS", AUTOSAVE_SECONDS)),
             parent=self)
         self.exports = ExportController(self.model, self.tasks, self.run_panel, self.prompts,
-                                        self.files.last_dir, self._show_workspace, self)
+                                        self.files.places, self.files.may_write,
+                                        self._show_workspace, self)
         self.window_actions = WindowActions(self, self.model, self.tools, self.views, self.files,
                                             self.tasks, self.exports, self.docks.values())
         self._connect()
@@ -311,7 +312,7 @@ class MainWindow(QMainWindow):
 
     def export_dataset(self, root: Path, out_dir: Path, config: RegistrationConfig | str,
                        marker_formats: tuple[str, ...] = ("csv", "json", "labelme", "cvat"),
-                       registrations: bool = True) -> Task:
+                       registrations: bool = True) -> Task | None:
         return self.exports.export_dataset(root, out_dir, config, marker_formats, registrations)
 
     def show_error(self, title: str, text: str, details: str = "") -> None:

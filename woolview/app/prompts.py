@@ -30,7 +30,7 @@ class Prompts(Protocol):
         """A file to open, or None."""
 
     def choose_save_file(self, caption: str, filters: str, start: str = "") -> Path | None:
-        """A file to write, or None."""
+        """A file to write, or None (the caller asks before replacing one)."""
 
     def choose_dir(self, caption: str, start: str = "") -> Path | None:
         """A folder, or None."""
@@ -78,7 +78,9 @@ class DialogPrompts:
         return Path(path) if path else None
 
     def choose_save_file(self, caption: str, filters: str, start: str = "") -> Path | None:
-        path, _ = QFileDialog.getSaveFileName(self.parent, caption, start, filters)
+        # the controllers confirm a replacement themselves (also of a folder's files)
+        path, _ = QFileDialog.getSaveFileName(self.parent, caption, start, filters,
+                                              options=QFileDialog.Option.DontConfirmOverwrite)
         return Path(path) if path else None
 
     def choose_dir(self, caption: str, start: str = "") -> Path | None:
