@@ -241,3 +241,51 @@ def test_a_folder_export_asks_before_replacing_files(qtbot, window, tmp_path):
     window.act["export_masks"].trigger()
     assert window.messages[-1][0] == "Cannot write there"
     assert not (SAMPLE / "before_mask.png").exists()
+
+
+# --- what a session leaves behind (issue 12, item 6)
+
+
+def test_closing_a_session_forgets_its_status(qtbot, window):
+    from tests.test_app_helpers import opened_with_result
+
+    opened_with_result(qtbot, window)
+    assert window.timing_label.text().startswith("Run")
+    assert window.close_session()
+    assert window.timing_label.text() == "" and window.solve_label.text() == ""
+    assert window.stage_label.text() == "" and window.run_panel.stage.text() == "Ready"
+
+
+def test_display_settings_and_report_counts_survive_a_reopen(qtbot, window, tmp_path):
+    from PySide6.QtCore import QPoint, Qt
+
+    from tests.test_app_helpers import opened_with_result, sample_result
+
+    opened_with_result(qtbot, window)
+    run_counts = sample_result().summary()["counts"]
+    assert run_counts["features_before"] > 0
+    for name in ("kept", "line"):  # the user unticks two layers and picks the checkerboard
+        box = window.layer_panel.boxes[name]
+        qtbot.mouseClick(box, Qt.MouseButton.LeftButton, pos=QPoint(8, box.height() // 2))
+    radio = window.overlay_panel.buttons["checker"]
+    qtbot.mouseClick(radio, Qt.MouseButton.LeftButton, pos=QPoint(8, radio.height() // 2))
+    assert not window.layer_panel.is_visible("kept") and window.overlay_view.mode == "checker"
+    path = tmp_path / "p.woolview"
+    assert window.save_project(path)
+    assert window.close_session()
+    with qtbot.waitSignal(window.runFinished, timeout=30000):  # the re-fit
+        assert window.open_project(path)
+    assert not window.layer_panel.is_visible("kept") and not window.layer_panel.is_visible("line")
+    assert window.layer_panel.is_visible("dense") and window.overlay_view.mode == "checker"
+    assert not window.match_layers["before"].items["kept"][0].isVisible()
+
+    with qtbot.waitSignal(window.taskFinished, timeout=30000):
+        window.export("all", tmp_path / "out")
+    counts = json.loads((tmp_path / "out" / "report.json").read_text())["counts"]
+    for key in ("features_before", "features_after", "putative_matches", "kept_matches",
+                "correspondences"):
+        assert counts[key] == run_counts[key], key
+    assert counts["putative_matches"] > counts["kept_matches"]
+    assert window.save_project()  # saving the re-fit keeps the run's counts too
+    saved = json.loads(path.read_text())["summary"]["counts"]
+    assert saved["features_before"] == run_counts["features_before"]

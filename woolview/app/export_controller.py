@@ -98,10 +98,12 @@ class ExportController:
         if s is None or s.result is None:
             self.prompts.show_error("Nothing to export", "Run the registration first (Ctrl+R).")
             return None
+        report = s.report()
         return jobs.ExportInputs(
             s.pair, s.result, s.matches.copy(),
             None if s.residual is None else s.residual.copy(),
-            None if s.markers is None else s.markers.copy(), s.marker_images)
+            None if s.markers is None else s.markers.copy(), s.marker_images,
+            None if report is None else dict(report["counts"]))
 
     def export(self, kind: str, path: Path) -> Task | None:
         """Export one thing (one of :data:`EXPORT_KINDS`) to ``path`` (a file, or a

@@ -153,6 +153,7 @@ class FileController(QObject):
             self.prompts.show_error("Cannot open the photos", str(exc))
             return False
         self.end_session()
+        self.run_panel.set_progress(0.0, "Ready")
         if project is None:
             dp = dataset_pair_for(before, after)
             images = ({"before_markers": dp.before_markers, "after_markers": dp.after_markers}
@@ -280,6 +281,7 @@ class FileController(QObject):
             return False
         self.end_session()
         self.model.set_session(None)
+        self.run_panel.set_progress(0.0, "Ready")
         self.show_start()
         return True
 

@@ -67,6 +67,8 @@ class ExportInputs:
     residual: np.ndarray | None
     markers: MarkerTable | None
     marker_images: dict[str, Path] | None
+    counts: dict[str, Any] | None = None
+    """``report.json``'s counts (:meth:`Session.report`: a re-fit's keep the run's features)."""
 
 
 def export_skirting_line(path: Path, inp: ExportInputs) -> Path:
@@ -122,7 +124,8 @@ def export_everything(out_dir: Path, inp: ExportInputs,
 
     out_dir = Path(out_dir)
     report(progress, "export", 0.0)
-    files: dict[str, Any] = dict(save_result(inp.result, inp.pair, out_dir))
+    extra = {"counts": inp.counts} if inp.counts else None
+    files: dict[str, Any] = dict(save_result(inp.result, inp.pair, out_dir, extra_report=extra))
     check_cancel(cancel)
     report(progress, "export", 0.6)
     files["skirting_line_svg"] = export_svg(out_dir / "skirting_line.svg", inp)

@@ -102,6 +102,7 @@ class SessionPresenter(QObject):
         s = self.model.session
         v = self.views
         self.update_title()
+        self.status.clear_results()
         if s is None:
             for view in (v.before, v.after):
                 view.set_image(None)
@@ -120,7 +121,6 @@ class SessionPresenter(QObject):
         for layer in v.skirting_layers:
             layer.update(None, [], s.shape)
         v.overlay.set_warped(None)
-        self.status.clear_results()
         v.fit()
 
     def on_matches(self) -> None:

@@ -58,10 +58,28 @@ class Session:
             name_override=self.pair.name,
         )
 
+    def report(self) -> dict[str, Any] | None:
+        """The summary of the latest result (``RegistrationResult.summary``), or the saved one.
+
+        A re-fit of a reopened project detects no features: its feature counts
+        are those of the run that made the correspondences, as the project saved them.
+        """
+        if self.result is None:
+            return self.summary
+        out = self.result.summary()
+        saved = (self.summary or {}).get("counts")
+        if self.result.features_before is None and isinstance(saved, dict):
+            counts = dict(out["counts"])
+            for key in ("features_before", "features_after"):
+                if type(saved.get(key)) is int:
+                    counts[key] = saved[key]
+            out["counts"] = counts
+        return out
+
     def to_project(self, ui: dict[str, Any] | None = None) -> Project:
         if self.pair.before_path is None or self.pair.after_path is None:
             raise ValueError("a session of in-memory images cannot be saved as a project")
-        summary = self.result.summary() if self.result is not None else self.summary
+        summary = self.report()
         if summary is not None:
             summary = {k: v for k, v in summary.items() if k != "config"}
         return Project(

@@ -39,6 +39,8 @@ class StatusLine:
         self.bar.showMessage(text, msecs)
 
     def clear_results(self) -> None:
-        """Forget the timings and re-solve of the previous session."""
+        """Forget the stage, timings and re-solve of the previous session."""
+        self.stage.setText("")
         self.timing.setText("")
         self.solve.setText("")
+        self.bar.clearMessage()
