@@ -81,6 +81,7 @@ class LinkedViews(QObject):
         for v in self.photo_views:
             v.pan_key_held = lambda: self.pan_key.held
 
+        self.overlay.header.addWidget(overlay_panel)
         layer_panel.visibilityChanged.connect(self.set_layer_visible)
         overlay_panel.modeChanged.connect(self.set_overlay_mode)
         overlay_panel.blendChanged.connect(self.overlay.set_blend)

@@ -51,13 +51,15 @@ from .tools import EditTools
 from .views.error_view import ErrorView
 from .views.overlay_view import OverlayView
 from .views.photo_view import PhotoView
-from .views.tables import MarkerTableView, MatchTableView
+from .views.tables import MarkerTableView, MatchTableView, TablePane
 from .workers import Task
 
 __all__ = ["AUTOSAVE_SECONDS", "MainWindow", "sample_dir"]
 
 AUTOSAVE_SECONDS = 30.0
 DEFAULT_SIZE = (1600, 980)
+DOCK_WIDTH = 300
+"""Width of the right-hand panels: the views get the rest (a 1366 px laptop too)."""
 
 
 class MainWindow(QMainWindow):
@@ -88,6 +90,10 @@ class MainWindow(QMainWindow):
         self.run_panel = RunPanel()
         self.match_table = MatchTableView(self.model)
         self.marker_table = MarkerTableView(self.model)
+        self.match_pane = TablePane(self.match_table, "Click a row to select the "
+                                    "correspondence and centre the photos on it")
+        self.marker_pane = TablePane(self.marker_table, "Click a row to select the marker "
+                                     "and centre its photo on it")
         self.tools = EditTools(self.model, self.layer_panel.is_visible,
                                lambda: self.layer_panel.is_visible("markers"))
         self.views = LinkedViews(self.model, self.tools, self.layer_panel, self.overlay_panel,
@@ -100,8 +106,8 @@ class MainWindow(QMainWindow):
         self.docks = self._build_docks()
 
         self.presenter = SessionPresenter(
-            self.model, self.views, self.layer_panel, self.docks["matches"],
-            self.docks["markers"], self.marker_table, self.tools, self.status, self.prompts, self)
+            self.model, self.views, self.layer_panel, self.match_pane.count,
+            self.marker_pane.count, self.marker_table, self.tools, self.status, self.prompts, self)
         self.tasks = TaskController(self.model, self.run_panel, self.status, self.prompts, self)
         self.files = FileController(
             self.model, self.tasks, self.run_panel, self.prompts,
@@ -123,17 +129,12 @@ class MainWindow(QMainWindow):
         self._show_start()
 
     def _build_docks(self) -> dict[str, QDockWidget]:
-        display = QWidget()
-        dl = QVBoxLayout(display)
-        dl.setContentsMargins(0, 0, 0, 0)
-        dl.addWidget(self.layer_panel)
-        dl.addWidget(self.overlay_panel)
         docks: dict[str, QDockWidget] = {}
         right = Qt.DockWidgetArea.RightDockWidgetArea
         for key, title, widget in (("run", "Run", self.run_panel),
-                                   ("display", "Layers and overlay", display),
-                                   ("matches", "Correspondences", self.match_table),
-                                   ("markers", "Markers", self.marker_table)):
+                                   ("layers", "Layers", self.layer_panel),
+                                   ("matches", "Correspondences", self.match_pane),
+                                   ("markers", "Markers", self.marker_pane)):
             dock = QDockWidget(title, self)
             dock.setObjectName(f"dock_{key}")
             dock.setWidget(widget)
@@ -144,8 +145,8 @@ class MainWindow(QMainWindow):
             docks[key] = dock
         self.tabifyDockWidget(docks["matches"], docks["markers"])
         docks["matches"].raise_()
-        self.resizeDocks([docks["run"]], [440], Qt.Orientation.Horizontal)
-        self.resizeDocks([docks["run"], docks["display"], docks["matches"]], [190, 290, 520],
+        self.resizeDocks([docks["run"]], [DOCK_WIDTH], Qt.Orientation.Horizontal)
+        self.resizeDocks([docks["run"], docks["layers"], docks["matches"]], [150, 262, 600],
                          Qt.Orientation.Vertical)
         return docks
 

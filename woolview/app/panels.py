@@ -10,7 +10,6 @@ from PySide6.QtWidgets import (
     QButtonGroup,
     QCheckBox,
     QComboBox,
-    QFormLayout,
     QGridLayout,
     QHBoxLayout,
     QLabel,
@@ -32,6 +31,16 @@ from ..core.config import (
     preset,
 )
 from ..core.tables import LAYERS
+from .help_texts import (
+    DEFORM_HELP,
+    DETECTOR_HELP,
+    FILTER_HELP,
+    GLYPH_LEGEND,
+    LAYER_HELP,
+    PRESET_BOX_HELP,
+    PRESET_HELP,
+    SPACING_HELP,
+)
 from .style import (
     LAYER_COLOURS,
     LAYER_DEFAULT_VISIBLE,
@@ -67,8 +76,8 @@ class LayerPanel(QWidget):
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         grid = QGridLayout(self)
-        grid.setContentsMargins(6, 6, 6, 6)
-        grid.setVerticalSpacing(2)
+        grid.setContentsMargins(6, 4, 6, 4)
+        grid.setVerticalSpacing(0)
         self.boxes: dict[str, QCheckBox] = {}
         self.counts: dict[str, QLabel] = {}
         rows = [(n, LAYER_TITLES[n], LAYER_COLOURS[n], LAYER_DEFAULT_VISIBLE[n]) for n in LAYERS]
@@ -76,6 +85,7 @@ class LayerPanel(QWidget):
             box = QCheckBox(title)
             box.setIcon(swatch(colour, ring=name == "markers"))
             box.setChecked(on)
+            box.setToolTip(LAYER_HELP.get(name, title))
             box.toggled.connect(lambda v, n=name: self.visibilityChanged.emit(n, v))
             count = QLabel("")
             count.setAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
@@ -84,9 +94,11 @@ class LayerPanel(QWidget):
             grid.addWidget(count, r, 1)
             self.boxes[name] = box
             self.counts[name] = count
-        hint = QLabel("Filled: active handle · ring: inactive")
-        hint.setStyleSheet("color: #80868e; font-size: 11px")
-        grid.addWidget(hint, len(self.boxes), 0, 1, 2)
+        self.legend = QLabel(GLYPH_LEGEND)
+        self.legend.setTextFormat(Qt.TextFormat.RichText)
+        self.legend.setWordWrap(True)
+        self.legend.setStyleSheet("font-size: 11px")
+        grid.addWidget(self.legend, len(self.boxes), 0, 1, 2)
 
     def is_visible(self, name: str) -> bool:
         return self.boxes[name].isChecked()
@@ -97,35 +109,41 @@ class LayerPanel(QWidget):
 
 
 class OverlayPanel(QWidget):
+    """The overlay's controls in one row (for the overlay view's header): mode, blend,
+    warped or raw after photo."""
+
     modeChanged = Signal(str)
     blendChanged = Signal(float)
     warpedToggled = Signal(bool)
 
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
-        lay = QVBoxLayout(self)
-        lay.setContentsMargins(6, 6, 6, 6)
-        modes = QHBoxLayout()
+        lay = QHBoxLayout(self)
+        lay.setContentsMargins(0, 0, 4, 0)
+        lay.setSpacing(4)
         self.group = QButtonGroup(self)
         self.buttons: dict[str, QRadioButton] = {}
-        for mode, title in (("blend", "Blend"), ("checker", "Checkerboard"), ("flicker", "Flicker")):
+        for mode, title, tip in (
+                ("blend", "Blend", "The after photo over the before photo, see-through (B)"),
+                ("checker", "Checker", "Tiles of before and after in turn (K)"),
+                ("flicker", "Flicker", "Before and after in turn, the title says which (F)")):
             b = QRadioButton(title)
+            b.setToolTip(tip)
             self.group.addButton(b)
             self.buttons[mode] = b
             b.toggled.connect(lambda on, m=mode: on and self.modeChanged.emit(m))
-            modes.addWidget(b)
+            lay.addWidget(b)
         self.buttons["blend"].setChecked(True)
-        lay.addLayout(modes)
-        row = QHBoxLayout()
-        row.addWidget(QLabel("Before"))
         self.slider = QSlider(Qt.Orientation.Horizontal)
         self.slider.setRange(0, 100)
         self.slider.setValue(50)
+        self.slider.setFixedWidth(70)
+        self.slider.setToolTip("Blend: before (left) to after (right); [ and ] nudge it")
         self.slider.valueChanged.connect(lambda v: self.blendChanged.emit(v / 100.0))
-        row.addWidget(self.slider, 1)
-        row.addWidget(QLabel("After"))
-        lay.addLayout(row)
-        self.warped = QCheckBox("Warped after photo (T toggles raw)")
+        lay.addWidget(self.slider)
+        self.warped = QCheckBox("Warped")
+        self.warped.setToolTip("The after photo warped onto the before photo; untick (T) "
+                               "for the raw after photo, as it was taken")
         self.warped.setChecked(True)
         self.warped.toggled.connect(self.warpedToggled)
         lay.addWidget(self.warped)
@@ -138,6 +156,19 @@ def _choices(model: type, field: str) -> list[str]:
     return list(get_args(model.model_fields[field].annotation))
 
 
+def _combo(items: list[str], help_of: dict[str, str], tip: str) -> QComboBox:
+    """A combo box whose every entry explains itself in a tooltip, as does the box."""
+    box = QComboBox()
+    box.addItems(items)
+    for i, name in enumerate(items):
+        box.setItemData(i, help_of.get(name, name), Qt.ItemDataRole.ToolTipRole)
+    box.setToolTip(tip)
+    box.currentTextChanged.connect(
+        lambda name: box.setToolTip(f"{tip}.\n{help_of.get(name, name)}"))
+    box.setToolTip(f"{tip}.\n{help_of.get(box.currentText(), box.currentText())}")
+    return box
+
+
 class RunPanel(QWidget):
     """Preset or stages, Run and Cancel, progress."""
 
@@ -146,27 +177,36 @@ class RunPanel(QWidget):
 
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
-        form = QFormLayout()
-        form.setContentsMargins(0, 0, 0, 0)
-        self.preset = QComboBox()
-        self.preset.addItems(list(PRESETS))
-        self.detector = QComboBox()
-        self.detector.addItems(_choices(FeatureConfig, "detector"))
-        self.filter = QComboBox()
-        self.filter.addItems(_choices(FilterConfig, "method"))
-        self.deform = QComboBox()
-        self.deform.addItems([m for m in _choices(DeformConfig, "method") if m != "none"])
+        self.preset = _combo(list(PRESETS), PRESET_HELP, PRESET_BOX_HELP)
+        self.detector = _combo(_choices(FeatureConfig, "detector"), DETECTOR_HELP,
+                               "Feature detector: finds keypoints to match")
+        self.filter = _combo(_choices(FilterConfig, "method"), FILTER_HELP,
+                             "Outlier filter: drops wrong matches")
+        self.deform = _combo([m for m in _choices(DeformConfig, "method") if m != "none"],
+                             DEFORM_HELP, "Deformation model: how the after photo is bent "
+                             "onto the before photo")
         self.spacing = QSpinBox()
         self.spacing.setRange(4, 256)
         self.spacing.setSingleStep(4)
         self.spacing.setSuffix(" px")
-        form.addRow("Preset", self.preset)
-        form.addRow("Detector", self.detector)
-        form.addRow("Filter", self.filter)
-        form.addRow("Deformation", self.deform)
-        form.addRow("Mesh spacing", self.spacing)
+        self.spacing.setToolTip(SPACING_HELP)
+        grid = QGridLayout()
+        grid.setContentsMargins(0, 0, 0, 0)
+        grid.setHorizontalSpacing(6)
+        grid.setVerticalSpacing(3)
+        for r, c, text, w in ((0, 0, "Preset", self.preset), (1, 0, "Detector", self.detector),
+                              (1, 2, "Filter", self.filter), (2, 0, "Deform", self.deform),
+                              (2, 2, "Mesh", self.spacing)):
+            label = QLabel(text)
+            label.setToolTip(w.toolTip())
+            label.setBuddy(w)
+            grid.addWidget(label, r, c)
+            grid.addWidget(w, r, c + 1, 1, 3 if (r, c) == (0, 0) else 1)
+        grid.setColumnStretch(1, 1)
+        grid.setColumnStretch(3, 1)
         self.run_button = QPushButton("Run  (Ctrl+R)")
         self.run_button.setDefault(True)
+        self.run_button.setToolTip("Register the pair with these settings (Ctrl+R)")
         self.cancel_button = QPushButton("Cancel")
         self.cancel_button.setEnabled(False)
         self.run_button.clicked.connect(self.runRequested)
@@ -175,18 +215,20 @@ class RunPanel(QWidget):
         self.progress.setRange(0, 1000)
         self.progress.setValue(0)
         self.progress.setTextVisible(False)
+        self.progress.setFixedHeight(6)
         self.stage = QLabel("Ready")
         self.stage.setStyleSheet("color: #9aa0a8")
+        self.stage.setWordWrap(True)
         buttons = QHBoxLayout()
         buttons.addWidget(self.run_button, 1)
         buttons.addWidget(self.cancel_button)
         lay = QVBoxLayout(self)
-        lay.setContentsMargins(6, 6, 6, 6)
-        lay.addLayout(form)
+        lay.setContentsMargins(6, 4, 6, 4)
+        lay.setSpacing(4)
+        lay.addLayout(grid)
         lay.addLayout(buttons)
         lay.addWidget(self.progress)
         lay.addWidget(self.stage)
-        lay.addStretch(1)
         self.preset.currentTextChanged.connect(lambda name: self.set_config(preset(name)))
         self.set_config(preset("sparse"))
 

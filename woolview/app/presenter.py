@@ -12,7 +12,7 @@ import time
 import numpy as np
 from PySide6.QtCore import QObject, Signal
 from PySide6.QtGui import QCursor
-from PySide6.QtWidgets import QDockWidget, QToolTip, QWidget
+from PySide6.QtWidgets import QLabel, QToolTip, QWidget
 
 from .linked_views import LinkedViews
 from .model import Selection, SessionModel
@@ -38,8 +38,8 @@ class SessionPresenter(QObject):
     views : LinkedViews
     layer_panel : LayerPanel
         Shows the count of every layer.
-    match_dock, marker_dock : QDockWidget
-        Their titles count the correspondences and the markers.
+    match_count, marker_count : QLabel
+        Count the correspondences and the markers (above their tables).
     marker_table : MarkerTableView
         Re-read when a new result changes the marker errors.
     tools : EditTools
@@ -55,15 +55,15 @@ class SessionPresenter(QObject):
     """The overlay and skirting line on screen now show this :class:`SolveOutput`."""
 
     def __init__(self, model: SessionModel, views: LinkedViews, layer_panel: LayerPanel,
-                 match_dock: QDockWidget, marker_dock: QDockWidget,
+                 match_count: QLabel, marker_count: QLabel,
                  marker_table: MarkerTableView, tools: EditTools, status: StatusLine,
                  prompts: Prompts, window: QWidget) -> None:
         super().__init__()
         self.model = model
         self.views = views
         self.layer_panel = layer_panel
-        self.match_dock = match_dock
-        self.marker_dock = marker_dock
+        self.match_count = match_count
+        self.marker_count = marker_count
         self.marker_table = marker_table
         self.tools = tools
         self.status = status
@@ -161,11 +161,13 @@ class SessionPresenter(QObject):
             frac = r.removed.sum() / max(int(r.before_mask.sum()), 1)
             text["removed"] = f"{100 * frac:.1f} %"
         self.layer_panel.set_counts(text)
-        self.match_dock.setWindowTitle(f"Correspondences ({len(t)}, "
-                                       f"{len(t.handle_index())} active)")
+        self.match_count.setText(f"{len(t)} correspondences, {len(t.handle_index())} active")
         if m is not None:
-            self.marker_dock.setWindowTitle(f"Markers ({m.count('before')} before, "
-                                            f"{m.count('after')} after)")
+            paired = int((m.pair >= 0).sum())
+            self.marker_count.setText(f"{m.count('before')} before, {m.count('after')} after, "
+                                      f"{paired} paired")
+        else:
+            self.marker_count.setText("No markers")
 
     def _match_xy(self, sel: Selection, side: str) -> tuple[float, float] | None:
         t = self.model.matches
@@ -213,13 +215,18 @@ class SessionPresenter(QObject):
         errors = self.model.marker_errors()
         m = self.model.markers
         removed_xy = None if m is None else m.before_xy[m.pair < 0]
+        found = None if m is None else (m.count("before"), m.count("after"),
+                                        int((m.pair >= 0).sum()))
         view = self.views.errors
-        view.update_errors(errors, removed_xy)
-        title = "Marker errors"
+        view.update_errors(errors, removed_xy, found)
         if errors is not None and len(errors.error):
-            title += f": median {np.nanmedian(errors.error):.1f} px over {len(errors.error)} markers"
-        view.photo.set_title(title + "  (colour = error)" if errors is not None else
-                             title + "  (no marker ground truth)")
+            title = (f"Marker errors: median {np.nanmedian(errors.error):.1f} px over "
+                     f"{len(errors.error)} markers (colour = error)")
+        elif found is not None and sum(found[:2]):
+            title = f"Marker errors: {found[2]} paired markers, run to see their errors"
+        else:
+            title = "Marker errors (no marker ground truth)"
+        view.photo.set_title(title)
 
     def on_solve_failed(self, message: str) -> None:
         # a drag that keeps failing (e.g. too few handles) shows one box, then the status bar

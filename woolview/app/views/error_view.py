@@ -49,8 +49,10 @@ class ErrorView(QWidget):
         self.stats.setWordWrap(True)
         self.stats.setTextFormat(Qt.RichText)
         self.stats.setAlignment(Qt.AlignTop | Qt.AlignLeft)
-        self.hist.setMinimumWidth(220)
-        self.stats.setMinimumWidth(240)
+        self.hist.setMinimumWidth(110)
+        self.stats.setMinimumWidth(140)
+        self.stats.setStyleSheet("font-size: 11px")
+        self.hist.setMinimumHeight(90)
         below = QWidget()
         bl = QHBoxLayout(below)
         bl.setContentsMargins(4, 2, 4, 2)
@@ -70,8 +72,10 @@ class ErrorView(QWidget):
         self.photo.set_image((before * 0.7).astype(np.uint8), fit=True)
 
     def update_errors(self, errors: MarkerErrors | None,
-                      removed_xy: np.ndarray | None = None) -> None:
-        """Show ``errors``; ``removed_xy`` are the markers on removed wool (drawn as crosses)."""
+                      removed_xy: np.ndarray | None = None,
+                      found: tuple[int, int, int] | None = None) -> None:
+        """Show ``errors``; ``removed_xy`` are the markers on removed wool (drawn as crosses);
+        ``found`` (before, after, paired) counts the markers known before there are errors."""
         self.errors = errors
         if self.bars is not None:
             self.hist.removeItem(self.bars)
@@ -80,8 +84,15 @@ class ErrorView(QWidget):
         if errors is None:
             self.points.setData(x=[], y=[])
             self.removed_points.setData(x=[], y=[])
-            self.stats.setText("No marker ground truth for this pair (marker photos "
-                               "<i>*_markers.png</i> beside the pair), or no result yet.")
+            if found is not None and found[0] + found[1] > 0:
+                nb, na, paired = found
+                self.stats.setText(
+                    f"<b>{nb}</b> markers found on the before photo, <b>{na}</b> on the after "
+                    f"photo, {paired} of them paired.<br>Run the registration (Ctrl+R) to see "
+                    "how far its map puts each marker from where it really went.")
+            else:
+                self.stats.setText("No marker ground truth for this pair: marker photos "
+                                   "(<i>*_markers.png</i>) beside the pair give one.")
             return
         err = errors.error
         rgba = error_colours(err)

@@ -23,6 +23,7 @@ class OverlayView(PhotoView):
 
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__("overlay", "Overlay: after warped onto before", parent)
+        self.title.setToolTip("The before photo underneath, the after photo on top")
         self.top = self.add(pg.ImageItem(), z=-5)
         self.mode = "blend"
         self.blend = 0.5
@@ -61,6 +62,7 @@ class OverlayView(PhotoView):
         else:
             self.timer.stop()
         self.refresh()
+        self._retitle()
 
     def set_blend(self, value: float) -> None:
         self.blend = float(np.clip(value, 0.0, 1.0))
@@ -75,9 +77,21 @@ class OverlayView(PhotoView):
     def toggle_warped(self) -> None:
         self.set_show_warped(not self.show_warped)
 
+    @property
+    def showing(self) -> str:
+        """Which photo is on screen on top: ``"after"`` or, between flickers, ``"before"``."""
+        if self.mode == "flicker" and not self._flicker_on:
+            return "before"
+        return "after"
+
     def _retitle(self) -> None:
-        what = "after warped onto before" if self.show_warped else "after, raw (not registered)"
-        self.set_title(f"Overlay: {what}")
+        after = "after warped onto before" if self.show_warped else "after, raw (not registered)"
+        if self.mode == "flicker":
+            shown = "BEFORE" if self.showing == "before" else (
+                "AFTER (warped)" if self.show_warped else "AFTER (raw)")
+            self.set_title(f"Overlay, flicker: showing {shown}")
+        else:
+            self.set_title(f"Overlay: {after}")
 
     @property
     def top_image(self) -> np.ndarray | None:
@@ -96,6 +110,7 @@ class OverlayView(PhotoView):
     def _flick(self) -> None:
         self._flicker_on = not self._flicker_on
         self.top.setVisible(self._flicker_on)
+        self._retitle()
 
     def refresh(self) -> None:
         top = self.top_image

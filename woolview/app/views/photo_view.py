@@ -17,7 +17,7 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import QPoint, QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import QMouseEvent
-from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QHBoxLayout, QLabel, QSizePolicy, QVBoxLayout, QWidget
 
 from ..gestures import Gesture, Pointer
 from ..style import PICK_RADIUS_PX
@@ -176,6 +176,7 @@ class PhotoView(QWidget):
         self.title = QLabel(title)
         self.title.setObjectName("viewTitle")
         self.title.setMinimumWidth(40)
+        self.title.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         self.vb = EditViewBox(name)
         self.graphics = PhotoGraphicsView(self)
         self.graphics.setCentralItem(self.vb)
@@ -185,10 +186,13 @@ class PhotoView(QWidget):
         self._shape: tuple[int, int] | None = None
         self.pan_key_held: Callable[[], bool] = lambda: False
         """Whether the pan key (Space) is down; set by whoever tracks it."""
+        self.header = QHBoxLayout()
+        self.header.setContentsMargins(0, 0, 0, 0)
+        self.header.addWidget(self.title, 1)
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.setSpacing(0)
-        lay.addWidget(self.title)
+        lay.addLayout(self.header)
         lay.addWidget(self.graphics, 1)
         self.graphics.scene().sigMouseMoved.connect(self._mouse_moved)
 
@@ -197,6 +201,7 @@ class PhotoView(QWidget):
 
     def set_title(self, text: str) -> None:
         self.title.setText(text)
+        self.title.setToolTip(text)  # a narrow view cuts the title short
 
     def add(self, item: pg.GraphicsObject, z: float = 0.0) -> pg.GraphicsObject:
         item.setZValue(z)

@@ -14,7 +14,14 @@ from PySide6.QtCore import (
     Signal,
 )
 from PySide6.QtGui import QColor
-from PySide6.QtWidgets import QAbstractItemView, QHeaderView, QTableView, QWidget
+from PySide6.QtWidgets import (
+    QAbstractItemView,
+    QHeaderView,
+    QLabel,
+    QTableView,
+    QVBoxLayout,
+    QWidget,
+)
 
 from ..model import Selection, SessionModel
 from ..style import LAYER_COLOURS, LAYER_TITLES, MARKER_COLOURS
@@ -223,7 +230,7 @@ class _Table(QTableView):
         self.setSelectionMode(QAbstractItemView.SelectionMode.SingleSelection)
         self.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
         self.verticalHeader().setVisible(False)
-        self.verticalHeader().setDefaultSectionSize(20)
+        self.verticalHeader().setDefaultSectionSize(19)
         self.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Interactive)
         self.horizontalHeader().setStretchLastSection(True)
         self.setAlternatingRowColors(True)
@@ -284,3 +291,20 @@ class MarkerTableView(_Table):
             self.select_source_row(self.table_model.marker_to_row(sel.side, sel.index))
         else:
             self.select_source_row(-1)
+
+
+class TablePane(QWidget):
+    """A table under a line that counts its rows (the dock's tab keeps a short title)."""
+
+    def __init__(self, table: QTableView, hint: str, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.table = table
+        self.count = QLabel("")
+        self.count.setStyleSheet("color: #9aa0a8; padding: 2px 4px")
+        self.count.setToolTip(hint)
+        self.count.setWordWrap(True)
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(0, 0, 0, 0)
+        lay.setSpacing(0)
+        lay.addWidget(self.count)
+        lay.addWidget(table, 1)
