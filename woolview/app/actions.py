@@ -27,12 +27,13 @@ __all__ = ["WindowActions"]
 _NEEDS_SESSION = ("save", "save_as", "close", "run", "refit", "mode_move", "mode_add_match",
                   "mode_add_marker", "mode_pair_markers")
 TOOLBAR: tuple[str | None, ...] = (
-    "open_project", "save", None, "run", "cancel", None, "mode_navigate", "mode_move",
+    "open_project", "save", None, "previous_pair", "next_pair", None, "run", "cancel", None, "mode_navigate", "mode_move",
     "mode_add_match", "mode_add_marker", "mode_pair_markers", "colour", None, "undo", "redo",
     None, "toggle_warped", "fit", "help")
 """The toolbar, left to right (None: a separator; "colour": the marker colour box)."""
 TOOLBAR_TEXT = {
     "open_project": "Open", "save": "Save", "run": "Run", "cancel": "Cancel",
+    "previous_pair": "◀ Pair", "next_pair": "Pair ▶",
     "mode_navigate": "Navigate", "mode_move": "Move", "mode_add_match": "Add match",
     "mode_add_marker": "Add marker", "mode_pair_markers": "Pair markers", "undo": "Undo",
     "redo": "Redo", "toggle_warped": "Warped / raw", "fit": "Fit", "help": "Help",
@@ -64,6 +65,7 @@ class WindowActions:
         self.model = model
         self.tools = tools
         self.tasks = tasks
+        self.files = files
         self.all: list[QAction] = []
         self.act: dict[str, QAction] = {}
         self._build_actions(files, views, exports)
@@ -103,6 +105,11 @@ class WindowActions:
         act["save_as"] = A("Save project &as…", lambda: files.save_project(ask_path=True),
                            "Ctrl+Shift+S")
         act["close"] = A("&Close session", files.close_session, "Ctrl+W")
+        act["next_pair"] = A("&Next pair", lambda: files.step_pair(1), ["Alt+Right", "Ctrl+PgDown"],
+                             "Open the next pair of the folder (the Pairs panel)")
+        act["previous_pair"] = A("Pre&vious pair", lambda: files.step_pair(-1),
+                                 ["Alt+Left", "Ctrl+PgUp"],
+                                 "Open the previous pair of the folder (the Pairs panel)")
         act["quit"] = A("&Quit", self.window.close, "Ctrl+Q")
         stack = self.model.undo
         act["undo"] = A("&Undo", stack.undo, "Ctrl+Z")
@@ -170,6 +177,9 @@ class WindowActions:
         self.recent_menu.aboutToShow.connect(lambda: self._fill_recent_menu(files))
         m.addSeparator()
         for k in ("save", "save_as", "close"):
+            m.addAction(act[k])
+        m.addSeparator()
+        for k in ("next_pair", "previous_pair"):
             m.addAction(act[k])
         m.addSeparator()
         m.addAction(act["quit"])
@@ -273,3 +283,6 @@ class WindowActions:
         for k in _NEEDS_RESULT:
             self.act[k].setEnabled(has_result)
         self.act["export_markers"].setEnabled(s is not None and s.markers is not None)
+        pairs = self.files.pair_list
+        self.act["next_pair"].setEnabled(pairs.step(1) is not None)
+        self.act["previous_pair"].setEnabled(pairs.step(-1) is not None)

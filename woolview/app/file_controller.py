@@ -11,14 +11,17 @@ from PySide6.QtCore import QObject, QSettings, QTimer, Signal
 
 from .. import project as pj
 from ..core.errors import WoolviewError
-from ..io import dataset_pair_for, find_pair_in_folder, load_pair
+from ..core.errors import ImageMismatchError
+from ..io import dataset_pair_for, discover_dataset, find_pair_in_folder
 from ..project import Project
 from . import state
 from .crash_guard import describe_unexpected
 from .model import SessionModel
+from .pair_list import PairList
+from .pair_loading import load_app_pair, photo_sizes, size_factor
 from .panels import RunPanel
 from .places import Places
-from .project_fields import clean_summary
+from .project_fields import clean_summary, clean_ui
 from .prompts import Prompts
 from .session import Session
 from .task_controller import TaskController
@@ -89,6 +92,8 @@ class FileController(QObject):
         self.autosave_timer.setInterval(max(1, int(self.autosave_seconds * 1000)))
         self.autosave_timer.timeout.connect(self.autosave_now)
         self.autosave_timer.start()
+        self.pair_list = PairList(self)
+        """The pairs of the last folder of several pairs opened (the Pairs panel)."""
         self.places = Places(lambda: model.session,
                              lambda: app_settings().value("output_dir", None),
                              lambda folder: app_settings().setValue("output_dir", folder))
@@ -119,12 +124,42 @@ class FileController(QObject):
         return self.open_pair(d / "before.png", d / "after.png", run=run, name="sample")
 
     def open_folder(self, folder: Path, run: bool = False) -> bool:
+        """Open the pair of ``folder``; a folder of several pairs (a fleece's steps, a
+        whole dataset) fills the pair list and asks which one to open."""
+        folder = Path(folder)
         try:
             before, after = find_pair_in_folder(folder)
         except WoolviewError as exc:
-            self.prompts.show_error("Cannot open the pair folder", str(exc))
-            return False
+            try:
+                pairs = discover_dataset(folder)
+            except WoolviewError:
+                self.prompts.show_error("Cannot open the pair folder", str(exc))
+                return False
+            self.pair_list.set_pairs(pairs, folder)
+            if len(pairs) == 1:
+                return self.open_pair_at(0, run=run)
+            i = self.prompts.choose_item(
+                "Choose a pair", f"{folder.name} holds {len(pairs)} pairs. Which one first? "
+                "(The Pairs panel lists them; Alt+Right / Alt+Left go to the next / previous.)",
+                self.pair_list.names())
+            return False if i is None else self.open_pair_at(i, run=run)
         return self.open_pair(before, after, run=run)
+
+    def open_pair_at(self, i: int, run: bool = False) -> bool:
+        """Open pair ``i`` of the pair list."""
+        if not 0 <= i < len(self.pair_list.pairs):
+            return False
+        dp = self.pair_list.pairs[i]
+        assert dp.before is not None and dp.after is not None
+        return self.open_pair(dp.before, dp.after, run=run, name=dp.name)
+
+    def step_pair(self, delta: int) -> bool:
+        """Open the next (``delta`` 1) or previous (-1) pair of the list."""
+        i = self.pair_list.step(delta)
+        if i is None:
+            self.prompts.status("No next pair" if delta > 0 else "No previous pair", 4000)
+            return False
+        return self.open_pair_at(i)
 
     def open_input(self, paths: list[Path], run: bool = False) -> bool:
         """What ``woolview gui`` was given: a pair folder, two photos, or a project."""
@@ -147,11 +182,15 @@ class FileController(QObject):
         to its saved correspondences)."""
         if not self.guard_unsaved():
             return False
+        resize = clean_ui(project.ui)[0].get("resize") if project is not None else None
         try:
-            pair = load_pair(before, after, name=name)
+            loaded = self._load(Path(before), Path(after), name, resize)
         except WoolviewError as exc:
             self.prompts.show_error("Cannot open the photos", str(exc))
             return False
+        if loaded is None:
+            return False
+        pair, resize, factor = loaded
         self.end_session()
         self.run_panel.set_progress(0.0, "Ready")
         if project is None:
@@ -167,7 +206,9 @@ class FileController(QObject):
             session = Session(pair, project.config, project.matches, project.markers, images,
                               project_path=project_path, summary=summary)
             self.run_panel.set_config(project.config)
+        session.resized, session.resize_factor = resize, factor
         self.model.set_session(session)
+        self.pair_list.follow(pair.before_path, pair.after_path)
         if project is not None:
             damaged += self.apply_ui_state(project.ui)
             if damaged:
@@ -186,6 +227,36 @@ class FileController(QObject):
         else:
             self.prompts.status("Choose a preset and press Run (Ctrl+R)", 8000)
         return True
+
+    def _load(self, before: Path, after: Path, name: str | None, resize: str | None
+              ) -> tuple[Any, str | None, float] | None:
+        """The pair; where one photo is exactly half the other, the user may have it
+        resized (None: they would not). Raises WoolviewError."""
+        try:
+            pair, factor = load_app_pair(before, after, name, resize)
+            return pair, resize, factor
+        except ImageMismatchError:
+            if resize is not None:
+                raise
+            (bw, bh), (aw, ah) = photo_sizes(before, after)
+            f = size_factor((bw, bh), (aw, ah))
+            if f is None:
+                raise
+        answer = self.prompts.ask(
+            "Photos of different sizes",
+            f"The after photo ({aw}×{ah}) is exactly {'half' if f < 1 else 'twice'} the size "
+            f"of the before photo ({bw}×{bh}). Resize one of them to the other's size to "
+            "register them? (The files are not changed; results are in the before photo's "
+            "pixels when the after photo is resized.)",
+            ("Resize the after photo", "Resize the before photo", "Cancel"))
+        if answer == "Cancel":
+            self.prompts.status("Not opened: the photos differ in size", 6000)
+            return None
+        resize = "after" if "after" in answer else "before"
+        pair, factor = load_app_pair(before, after, name, resize)
+        self.prompts.status(f"Resized the {resize} photo to {pair.shape[1]}×{pair.shape[0]} "
+                            "(the file is unchanged)", 8000)
+        return pair, resize, factor
 
     def open_project(self, path: Path) -> bool:
         """Open a project file, offering a newer autosave of it; whatever is wrong

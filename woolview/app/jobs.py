@@ -50,11 +50,37 @@ def refit(pair: ImagePair, table: MatchTable, config: RegistrationConfig,
 
 def load_markers(pair: DatasetPair, clean: tuple[np.ndarray, np.ndarray],
                  progress: ProgressCallback | None = None,
-                 cancel: CancelArg = None) -> MarkerTable:
-    """The marker ground truth of the session's pair (the loader ``eval`` uses too)."""
+                 cancel: CancelArg = None, scale: tuple[float, float] = (1.0, 1.0)
+                 ) -> MarkerTable:
+    """The marker ground truth of the session's pair (the loader ``eval`` uses too).
+
+    ``scale`` says how much the app resized the before / after photo; the marker
+    photo of a resized one is resized the same way (a copy in a temporary
+    folder), so that markers are found at the size the session shows.
+    """
+    import dataclasses
+    import tempfile
+
+    from ..io.images import load_image, save_image
     from ..markers import load_marker_truth
 
-    return load_marker_truth(pair, clean=clean, progress=progress, cancel=cancel).to_table()
+    if scale == (1.0, 1.0):
+        return load_marker_truth(pair, clean=clean, progress=progress, cancel=cancel).to_table()
+    with tempfile.TemporaryDirectory(prefix="woolview-markers-") as tmp:
+        paths = {}
+        for key, factor, shape in (("before_markers", scale[0], clean[0].shape),
+                                   ("after_markers", scale[1], clean[1].shape)):
+            path = getattr(pair, key)
+            if factor != 1.0 and path is not None:
+                import cv2
+
+                image = cv2.resize(load_image(path), (shape[1], shape[0]),
+                                   interpolation=cv2.INTER_AREA if factor < 1 else cv2.INTER_CUBIC)
+                paths[key] = Path(tmp) / f"{key}.png"
+                save_image(paths[key], image)
+        resized = dataclasses.replace(pair, **paths)
+        return load_marker_truth(resized, clean=clean, progress=progress,
+                                 cancel=cancel).to_table()
 
 
 @dataclass

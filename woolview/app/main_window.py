@@ -41,6 +41,7 @@ from .jobs import ExportInputs
 from .layers import MatchLayers
 from .linked_views import LinkedViews
 from .model import SessionModel
+from .pair_browser import PairBrowser
 from .panels import LayerPanel, OverlayPanel, RunPanel
 from .presenter import SessionPresenter
 from .prompts import DialogPrompts
@@ -98,6 +99,7 @@ class MainWindow(QMainWindow):
                                lambda: self.layer_panel.is_visible("markers"))
         self.views = LinkedViews(self.model, self.tools, self.layer_panel, self.overlay_panel,
                                  self.prompts.status)
+        self.pair_browser: PairBrowser | None = None
         self.start_page = StartPage()
         self.stack = QStackedWidget()
         self.stack.addWidget(self.start_page)
@@ -117,6 +119,10 @@ class MainWindow(QMainWindow):
                 autosave_seconds if autosave_seconds is not None
                 else os.environ.get("WOOLVIEW_AUTOSAVE_SECONDS", AUTOSAVE_SECONDS)),
             parent=self)
+        self.pair_browser = PairBrowser(self.files.pair_list)
+        self.docks["pairs"] = self._dock("pairs", "Pairs", self.pair_browser)
+        self.tabifyDockWidget(self.docks["matches"], self.docks["pairs"])
+        self.docks["matches"].raise_()
         self.exports = ExportController(self.model, self.tasks, self.run_panel, self.prompts,
                                         self.files.places, self.files.may_write,
                                         self._show_workspace, self)
@@ -128,21 +134,21 @@ class MainWindow(QMainWindow):
             app.aboutToQuit.connect(self.model.shutdown)
         self._show_start()
 
+    def _dock(self, key: str, title: str, widget: QWidget) -> QDockWidget:
+        dock = QDockWidget(title, self)
+        dock.setObjectName(f"dock_{key}")
+        dock.setWidget(widget)
+        dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable
+                         | QDockWidget.DockWidgetFeature.DockWidgetFloatable
+                         | QDockWidget.DockWidgetFeature.DockWidgetClosable)
+        self.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, dock)
+        return dock
+
     def _build_docks(self) -> dict[str, QDockWidget]:
-        docks: dict[str, QDockWidget] = {}
-        right = Qt.DockWidgetArea.RightDockWidgetArea
-        for key, title, widget in (("run", "Run", self.run_panel),
-                                   ("layers", "Layers", self.layer_panel),
-                                   ("matches", "Correspondences", self.match_pane),
-                                   ("markers", "Markers", self.marker_pane)):
-            dock = QDockWidget(title, self)
-            dock.setObjectName(f"dock_{key}")
-            dock.setWidget(widget)
-            dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable
-                             | QDockWidget.DockWidgetFeature.DockWidgetFloatable
-                             | QDockWidget.DockWidgetFeature.DockWidgetClosable)
-            self.addDockWidget(right, dock)
-            docks[key] = dock
+        docks = {key: self._dock(key, title, widget) for key, title, widget in (
+            ("run", "Run", self.run_panel), ("layers", "Layers", self.layer_panel),
+            ("matches", "Correspondences", self.match_pane),
+            ("markers", "Markers", self.marker_pane))}
         self.tabifyDockWidget(docks["matches"], docks["markers"])
         docks["matches"].raise_()
         self.resizeDocks([docks["run"]], [DOCK_WIDTH], Qt.Orientation.Horizontal)
@@ -172,6 +178,10 @@ class MainWindow(QMainWindow):
         sp.openRecent.connect(lambda p: files.open_project(Path(p)))
         sp.recover.connect(lambda p: files.recover_session(Path(p)))
         sp.exportDataset.connect(self.exports.export_dataset_dialog)
+        assert self.pair_browser is not None
+        self.pair_browser.openRequested.connect(self.files.open_pair_at)
+        self.pair_browser.stepRequested.connect(self.files.step_pair)
+        self.files.pair_list.changed.connect(self._pairs_changed)
 
     def fit_to_screen(self) -> None:
         """The default size (1600 x 980), or the screen's free area where that is smaller
@@ -195,10 +205,15 @@ class MainWindow(QMainWindow):
             d.hide()
         self.window_actions.update()
 
+    def _pairs_changed(self) -> None:
+        self.window_actions.update()
+        if self.stack.currentWidget() is self.views.grid:
+            self.docks["pairs"].setVisible(bool(self.files.pair_list.pairs))
+
     def _show_workspace(self) -> None:
         self.stack.setCurrentWidget(self.views.grid)
-        for d in self.docks.values():
-            d.show()
+        for key, d in self.docks.items():
+            d.setVisible(key != "pairs" or bool(self.files.pair_list.pairs))
         self.docks["matches"].raise_()
         QTimer.singleShot(0, self.views.even_grid)
 

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Protocol
 
 from PySide6.QtCore import Qt
-from PySide6.QtWidgets import QFileDialog, QMessageBox, QStatusBar, QWidget
+from PySide6.QtWidgets import QFileDialog, QInputDialog, QMessageBox, QStatusBar, QWidget
 
 __all__ = ["DialogPrompts", "Prompts"]
 
@@ -34,6 +34,9 @@ class Prompts(Protocol):
 
     def choose_dir(self, caption: str, start: str = "") -> Path | None:
         """A folder, or None."""
+
+    def choose_item(self, title: str, text: str, items: list[str]) -> int | None:
+        """The index of one of ``items``, or None."""
 
     def status(self, text: str, msecs: int = 6000) -> None:
         """A passing message in the status bar."""
@@ -86,6 +89,10 @@ class DialogPrompts:
     def choose_dir(self, caption: str, start: str = "") -> Path | None:
         path = QFileDialog.getExistingDirectory(self.parent, caption, start)
         return Path(path) if path else None
+
+    def choose_item(self, title: str, text: str, items: list[str]) -> int | None:
+        item, ok = QInputDialog.getItem(self.parent, title, text, items, 0, False)
+        return items.index(item) if ok and item in items else None
 
     def status(self, text: str, msecs: int = 6000) -> None:
         self.status_bar.showMessage(text, msecs)

@@ -37,6 +37,17 @@ class Session:
     project_path: Path | None = None
     summary: dict[str, Any] | None = None
     session_id: str = field(default_factory=new_session_id)
+    resized: str | None = None
+    """Which photo was resized to the other's size when the pair opened ("before", "after")."""
+    resize_factor: float = 1.0
+    """How much that photo was scaled (2.0: doubled)."""
+
+    @property
+    def marker_scale(self) -> tuple[float, float]:
+        """Factors for marker positions found in the before / after marker photos
+        (taken at the photos' own sizes) to the session's frame."""
+        return (self.resize_factor if self.resized == "before" else 1.0,
+                self.resize_factor if self.resized == "after" else 1.0)
 
     @property
     def name(self) -> str:
@@ -86,5 +97,6 @@ class Session:
             before=self.pair.before_path, after=self.pair.after_path, name=self.pair.name,
             config=self.config, matches=self.matches.copy(),
             markers=None if self.markers is None else self.markers.copy(),
-            marker_images=self.marker_images, summary=summary, ui=dict(ui or {}),
+            marker_images=self.marker_images, summary=summary,
+            ui={**(ui or {}), **({"resize": self.resized} if self.resized else {})},
         )

@@ -170,9 +170,9 @@ class TaskController(QObject):
         if s is None or not s.marker_images:
             self.status.message("No marker photos (*_markers.png) beside this pair", 6000)
             return None
-        dp, clean = s.dataset_pair, (s.pair.before, s.pair.after)
+        dp, clean, scale = s.dataset_pair, (s.pair.before, s.pair.after), s.marker_scale
         return self.start_task(
-            "markers", lambda p, c: jobs.load_markers(dp, clean, p, c),
+            "markers", lambda p, c: jobs.load_markers(dp, clean, p, c, scale=scale),
             lambda table: self.model.set_markers(table), label="Detecting markers",
             show_progress=False)
 
