@@ -297,6 +297,11 @@ class DaskExecutor(Executor):
         and the others see no GPU
     allowed_failures : worker deaths a task may cause before it fails with
         ``KilledWorker`` (local cluster; default Dask's 3)
+    worker_saturation : tasks a local worker is handed per thread before one ends
+        (``distributed.scheduler.worker-saturation``). 1.0: a task waits at the
+        scheduler until a thread is free, so none is stuck behind a long one while
+        another worker idles; it costs one scheduler round trip per task, which
+        matters only for tasks of milliseconds (Dask's default 1.1 pipelines them).
     connect_timeout : seconds to reach ``scheduler``
 
     Raises
@@ -315,6 +320,7 @@ class DaskExecutor(Executor):
         task_bytes: int = 0,
         gpus: list[str] | int | None = None,
         allowed_failures: int | None = None,
+        worker_saturation: float = 1.0,
         connect_timeout: float = 10.0,
     ) -> None:
         import dask
@@ -352,10 +358,8 @@ class DaskExecutor(Executor):
                                 f"what a worker needs before its first task "
                                 f"({WORKER_BASE_BYTES >> 20} MiB)")
         limit = memory_limit if memory_limit is not None else total_memory() // n
-        # A worker takes a new task only when a thread is free: a task is never queued
-        # behind a long one on a busy worker while another worker idles (Dask's
-        # default, 1.1, sends a second task early, which pays for tasks of milliseconds).
-        overrides: dict[str, Any] = {"distributed.scheduler.worker-saturation": 1.0}
+        overrides: dict[str, Any] = {
+            "distributed.scheduler.worker-saturation": float(worker_saturation)}
         if allowed_failures is not None:
             overrides["distributed.scheduler.allowed-failures"] = int(allowed_failures)
         from distributed import LocalCluster
@@ -368,9 +372,13 @@ class DaskExecutor(Executor):
             )
         try:
             template = cluster.new_spec
+            # the machine's cores shared by the workers: OpenCV's own pool would take
+            # them all in each worker (Dask already sets OMP_NUM_THREADS=1 and the like)
+            share = str(max(1, _cpu_count() // n))
             for k in range(n):
                 options = dict(template["options"])
                 env = dict(options.get("env") or {})
+                env.setdefault("OPENCV_FOR_THREADS_NUM", share)
                 if k < len(self._gpus):
                     name = f"gpu{k}"
                     env["CUDA_VISIBLE_DEVICES"] = self._gpus[k]
@@ -380,6 +388,7 @@ class DaskExecutor(Executor):
                     if self._gpus:
                         env["CUDA_VISIBLE_DEVICES"] = ""
                 options["env"] = env
+                options["preload"] = [*(options.get("preload") or []), __name__]
                 cluster.worker_spec[name] = {"cls": template["cls"], "options": options}
             cluster.scale(n)
             self.client = Client(cluster, set_as_default=False)
@@ -524,6 +533,22 @@ class DaskExecutor(Executor):
         cluster, self._cluster = self._cluster, None
         if cluster is not None:
             cluster.close()
+
+
+def dask_setup(worker: object) -> None:
+    """Dask preload hook of a local cluster's workers, run in each worker process as it
+    starts (a restarted one too).
+
+    Ctrl-C at a terminal reaches every process of its group: the process that owns the
+    cluster handles it (stops waiting, cancels the tasks, closes the cluster), so its
+    workers ignore it instead of dying mid-task with a traceback each. A worker whose
+    owner is killed outright still exits with it.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _have_bokeh() -> bool:
