@@ -139,6 +139,13 @@ def test_move_mode_rings_the_point_then_a_grab_moves_it(qtbot, window):
         Qt.CursorShape.OpenHandCursor
     hover(qtbot, window, "after", x + 200, y + 200)  # off every point: no ring
     assert window.tools.hovered.empty or window.tools.hovered.index != i
+    hover(qtbot, window, "after", x, y)
+    from PySide6.QtCore import QEvent
+    from PySide6.QtWidgets import QApplication
+
+    QApplication.sendEvent(window.after_view.graphics, QEvent(QEvent.Type.Leave))
+    assert window.tools.hovered.empty  # the pointer left the photo: no ring stays behind
+    assert window.match_layers["after"].hover.getData()[0].size == 0
 
     previews = []
     window.displayUpdated.connect(lambda out: previews.append(out.preview))

@@ -303,6 +303,11 @@ class EditTools(QObject):
         self._hover_key = key
         self.hoverText.emit(self.describe(hit))
 
+    def leave(self, view: str) -> None:
+        """The pointer left a photo: no point is ringed any more."""
+        self._set_hovered(Selection())
+        self._hover_key = None
+
     def _set_hovered(self, sel: Selection) -> None:
         if sel != self.hovered:
             self.hovered = sel

@@ -38,6 +38,9 @@ class ViewController(Protocol):
     def hover(self, view: str, x: float, y: float, tol: float) -> None:
         """The pointer rests at ``(x, y)`` with no button down."""
 
+    def leave(self, view: str) -> None:
+        """The pointer left ``view``."""
+
     def cursor(self, view: str) -> Qt.CursorShape:
         """The pointer's shape over ``view`` now."""
 
@@ -156,6 +159,12 @@ class PhotoGraphicsView(pg.GraphicsView):
             gesture.close()
         self.photo.update_cursor()
         ev.accept()
+
+    def leaveEvent(self, ev) -> None:  # noqa: N802
+        ctrl = self.photo.vb.controller
+        if ctrl is not None and self._gesture is None:
+            ctrl.leave(self.photo.name)
+        super().leaveEvent(ev)
 
     def _pan_to(self, pos: QPointF) -> None:
         vb = self.photo.vb
