@@ -214,6 +214,8 @@ def test_gpu_workers_run_one_gpu_task_each():
             assert all(b[0] >= a[1] - 1e-3 for a, b in zip(mine, mine[1:]))  # never two at once
         devices = {d for _, (d, _, _) in ex.map_unordered(device_span, [0.0] * 6)}
         assert devices <= {"0", "1", ""}
+        assert ex.offers({"GPU": 1}) and not ex.offers({"GPU": 2})
+        assert not ex.offers({"TPU": 1}) and SerialExecutor().offers({"TPU": 1})
         with pytest.raises(ExecutorError, match="offers the resources TPU=1"):
             list(ex.map_unordered(device_span, [0.0], resources={"TPU": 1}))
 

@@ -20,9 +20,16 @@ retried and never fatal. Two implementations:
   (``CUDA_VISIBLE_DEVICES``) and offer the worker resource ``GPU=1``, so tasks
   submitted with ``resources={"GPU": 1}`` run one per GPU.
 
-Callers below this module's users (the material fit in :mod:`woolview.physics`) take
-an executor as an argument rather than building one. ``distributed`` is imported
-only when a :class:`DaskExecutor` is made.
+Library code takes an executor as an argument rather than building one (the command
+line builds it with :func:`make_executor`); the material fit of :mod:`woolview.physics`
+runs a generation of candidates as, say::
+
+    gpu = {"GPU": 1} if executor.offers({"GPU": 1}) else None
+    for params, loss in executor.map_unordered(candidate_loss, generation, resources=gpu):
+        ...  # loss is a float, or the exception that candidate raised
+
+``distributed`` is imported only when a :class:`DaskExecutor` is made; this module
+imports nothing of woolview but :mod:`woolview.core`.
 """
 
 from __future__ import annotations
@@ -233,6 +240,10 @@ class Executor(ABC):
         """Address of the Dask dashboard, where one is up."""
         return None
 
+    def offers(self, resources: dict[str, float]) -> bool:
+        """Whether tasks asking for ``resources`` (e.g. ``{"GPU": 1}``) can run here."""
+        return True
+
     @abstractmethod
     def describe(self) -> str:
         """One line for a user: where the tasks run."""
@@ -392,7 +403,11 @@ class DaskExecutor(Executor):
                 cluster.worker_spec[name] = {"cls": template["cls"], "options": options}
             cluster.scale(n)
             self.client = Client(cluster, set_as_default=False)
-            self.client.wait_for_workers(n, timeout=120)
+            try:
+                self.client.wait_for_workers(n, timeout=120)
+            except TimeoutError:
+                raise ExecutorError(f"the {n} local Dask workers did not start within 120 s"
+                                    ) from None
         except BaseException:
             cluster.close()
             raise
@@ -421,10 +436,17 @@ class DaskExecutor(Executor):
             return None
         return self.client.dashboard_link if "dashboard" in services else None
 
+    def _workers(self) -> dict[str, dict[str, Any]]:
+        """Every worker's information (some Dask versions return five by default)."""
+        try:
+            info = self.client.scheduler_info(n_workers=-1)
+        except TypeError:  # a Dask from before the argument
+            info = self.client.scheduler_info()
+        return info.get("workers", {})
+
     def describe(self) -> str:
         if self._cluster is None:
-            info = self.client.scheduler_info()
-            workers = info.get("workers", {})
+            workers = self._workers()
             threads = sum(w.get("nthreads", 0) for w in workers.values())
             return (f"the Dask cluster at {self._address}: {len(workers)} workers, "
                     f"{threads} threads")
@@ -511,12 +533,15 @@ class DaskExecutor(Executor):
                 yield f, ExecutorError(f"the Dask cluster dropped the task ({f.status}): its "
                                        "scheduler went away or another client cancelled it")
 
+    def offers(self, resources: dict[str, float]) -> bool:
+        """Whether a worker of the cluster now offers ``resources``."""
+        return any(all((w.get("resources") or {}).get(name, 0) >= amount
+                       for name, amount in resources.items())
+                   for w in self._workers().values())
+
     def _check_resources(self, resources: dict[str, float]) -> None:
-        workers = self.client.scheduler_info().get("workers", {})
-        for w in workers.values():
-            have = w.get("resources") or {}
-            if all(have.get(name, 0) >= amount for name, amount in resources.items()):
-                return
+        if self.offers(resources):
+            return
         wanted = ", ".join(f"{k}={v}" for k, v in resources.items())
         raise ExecutorError(
             f"no worker of {self.describe()} offers the resources {wanted}; start workers "
