@@ -118,8 +118,10 @@ def map_difference(r: RegistrationResult, ref: RegistrationResult) -> float:
 
 
 def test_run_stages_follow_the_config():
-    assert run_stages(preset("sparse")) == tuple(s for s in STAGES if s != "dense")
-    assert run_stages(DENSE) == STAGES and "dense" in STAGES
+    optional = ("dense", "physics")  # stages only some presets run
+    assert run_stages(preset("sparse")) == tuple(s for s in STAGES if s not in optional)
+    assert run_stages(DENSE) == tuple(s for s in STAGES if s != "physics")
+    assert "dense" in STAGES
     assert run_stages(preset("sparse").with_overrides({"deform.method": "none"})) == (
         "segment", *FIT_STAGES[1:])
     stages = run_stages(preset("sparse"))
@@ -170,7 +172,7 @@ def test_dense_run_in_the_app_is_the_pipelines(qtbot, window, tmp_path):
     # the progress bar goes forward by at most one stage at a time, through dense
     assert "dense" in stages
     assert bar == sorted(bar) and bar[-1] == 1000
-    assert max(np.diff([0, *bar])) <= 1000 / len(STAGES) + 1
+    assert max(np.diff([0, *bar])) <= 1000 / len(run_stages(DENSE)) + 1
 
 
 def test_edits_of_dense_rows_undo_and_redo(qtbot, window):
