@@ -359,7 +359,8 @@ def _executor(workers: Optional[int], threads_per_worker: int, scheduler: Option
                              task_bytes=task_bytes, max_workers=max_workers)
     with executor:
         if not quiet:
-            console.print(f"running on {escape(executor.describe())}", highlight=False)
+            where = "in" if executor.in_process else "on"
+            console.print(f"running {where} {escape(executor.describe())}", highlight=False)
             if executor.dashboard_link:
                 console.print(f"Dask dashboard: {executor.dashboard_link}", highlight=False)
         yield executor

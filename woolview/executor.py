@@ -246,7 +246,8 @@ class Executor(ABC):
 
     @abstractmethod
     def describe(self) -> str:
-        """One line for a user: where the tasks run."""
+        """Where the tasks run, for a user: a noun phrase ("a local Dask cluster of 2
+        worker processes x 1 thread (tcp://...)")."""
 
     def close(self) -> None:
         """Release the workers (a local cluster's processes stop)."""
@@ -287,7 +288,7 @@ class SerialExecutor(Executor):
         return 1
 
     def describe(self) -> str:
-        return "in this process, one task at a time"
+        return "this process, one task at a time"
 
 
 class DaskExecutor(Executor):
