@@ -18,20 +18,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("distributed")
-
-from woolview.batch import (  # noqa: E402
+from woolview.batch import (
     BatchPair,
     config_sha256,
     input_sha256,
     read_pair_list,
     run_batch,
 )
-from woolview.core.config import preset  # noqa: E402
-from woolview.core.errors import Cancelled, DatasetError  # noqa: E402
-from woolview.core.progress import CancelToken  # noqa: E402
-from woolview.executor import DaskExecutor, SerialExecutor  # noqa: E402
-from woolview.outputs import INCOMPLETE, load_result  # noqa: E402
+from woolview.core.config import preset
+from woolview.core.errors import Cancelled, DatasetError
+from woolview.core.progress import CancelToken
+from woolview.executor import DaskExecutor, SerialExecutor
+from woolview.outputs import INCOMPLETE, load_result
+
+pytest.importorskip("distributed")
 
 ROOT = Path(__file__).resolve().parents[1]
 GOOD = ["fleece00/00", "fleece01/00", "fleece02/00"]
@@ -82,7 +82,8 @@ def test_every_pair_registered_on_a_local_cluster(dataset, cluster, first_batch)
     from woolview.pipeline import register
 
     out, summary, states = first_batch
-    assert (summary["ok"], summary["failed"], summary["skipped"], summary["pending"]) == (3, 1, 0, 0)
+    counts = tuple(summary[k] for k in ("ok", "failed", "skipped", "pending"))
+    assert counts == (3, 1, 0, 0)
     rows = _table(out)
     assert list(rows) == GOOD + [BAD]  # the pairs' order, not the order they finished in
     workers = set(cluster.client.scheduler_info()["workers"])
@@ -216,7 +217,7 @@ def test_a_killed_batch_resumes_only_what_was_unfinished(dataset, cluster, tmp_p
     finally:
         if proc.poll() is None:
             proc.kill()
-    gone, alive = psutil.wait_procs(children, timeout=15)
+    _, alive = psutil.wait_procs(children, timeout=15)
     assert not alive, "workers outlived their killed batch"
     before = _table(out)
     done = {p for p, r in before.items() if r["status"] == "ok"}

@@ -362,9 +362,10 @@ def run_batch(
     cfg_data = cfg.model_dump(mode="json")
     out = prepare_output_dir(out_dir, names=(BATCH_CSV, BATCH_SUMMARY))
     executor = executor or SerialExecutor()
+    # absolute paths: a worker elsewhere has a working directory of its own
     jobs = [{"pair": p.name, "before": _str(p.before), "after": _str(p.after),
-             "out": str(out / p.folder), "config": cfg_data, "resume": resume, "svg": False}
-            for p in pairs]
+             "out": str((out / p.folder).absolute()), "config": cfg_data, "resume": resume,
+             "svg": False} for p in pairs]
     rows = {p.name: {"pair": p.name, "status": "pending", "folder": p.folder,
                      "before": _str(p.before) or "", "after": _str(p.after) or ""}
             for p in pairs}
@@ -494,9 +495,9 @@ def export_dataset(
     check_cancel(cancel)
     if registrations and found:
         cfg_data = as_config(config).model_dump(mode="json")
-        jobs = [{"pair": dp.name, "before": str(dp.before), "after": str(dp.after),
-                 "out": str(out / dp.fleece / dp.step), "config": cfg_data, "resume": False,
-                 "svg": True} for dp in found]
+        jobs = [{"pair": dp.name, "before": _str(dp.before), "after": _str(dp.after),
+                 "out": str((out / dp.fleece / dp.step).absolute()), "config": cfg_data,
+                 "resume": False, "svg": True} for dp in found]
         by_name = {dp.name: dp for dp in found}
         results: dict[str, dict[str, Any]] = {}
         report(progress, f"{found[0].name} register", 0.0)

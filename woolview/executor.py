@@ -53,8 +53,8 @@ from .core.errors import Cancelled, WoolviewError
 from .core.progress import CancelArg, check_cancel
 
 __all__ = ["DaskExecutor", "Executor", "ExecutorError", "SerialExecutor", "current_cancel",
-           "current_worker", "default_worker_count", "failure_message", "make_executor", "total_memory",
-           "visible_gpus"]
+           "current_worker", "default_worker_count", "failure_message", "make_executor",
+           "total_memory", "visible_gpus"]
 
 T = TypeVar("T")
 
@@ -132,7 +132,8 @@ def total_memory() -> int:
         mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
         try:
-            text = open(path, encoding="ascii").read().strip()
+            with open(path, encoding="ascii") as fh:
+                text = fh.read().strip()
         except OSError:
             continue
         if text.isdigit() and 0 < int(text) < mem:
@@ -170,7 +171,8 @@ def visible_gpus() -> list[str]:
     if exe is None:
         return []
     try:
-        out = subprocess.run([exe, "-L"], capture_output=True, text=True, timeout=10)
+        out = subprocess.run([exe, "-L"], capture_output=True, text=True, timeout=10,
+                             check=False)
     except (OSError, subprocess.SubprocessError):
         return []
     if out.returncode != 0:
