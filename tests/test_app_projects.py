@@ -159,13 +159,17 @@ def test_the_command_line_shows_the_message_and_keeps_running(qtbot, project_doc
     monkeypatch.setattr(DialogPrompts, "show_error",
                         lambda self, title, text, details="": shown.append((title, text)))
 
+    earlier = set(QApplication.topLevelWidgets())
+
     def exec_() -> int:  # the event loop: the window is up; close it and quit
         for w in QApplication.topLevelWidgets():
-            if isinstance(w, MainWindow):
+            if isinstance(w, MainWindow) and w not in earlier:
                 w.close()
         return 0
 
     monkeypatch.setattr(QApplication, "exec", staticmethod(exec_))
+    # the theme restyles every widget of the test session, and stays: not here
+    monkeypatch.setattr("woolview.app.style.apply_dark_theme", lambda app: None)
     assert main([str(bad)]) == 0
     assert [t for t, _ in shown] == ["Cannot open the project"]
     assert "markers" in shown[0][1]
