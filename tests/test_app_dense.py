@@ -22,11 +22,13 @@ from woolview.app import commands as cmd  # noqa: E402
 from woolview.app.main_window import MainWindow  # noqa: E402
 from woolview.app.model import Selection  # noqa: E402
 from woolview.app.task_controller import overall_fraction  # noqa: E402
-from woolview.pipeline import run_stages  # noqa: E402
 from woolview.core.config import preset  # noqa: E402
 from woolview.core.tables import MatchTable  # noqa: E402
 from woolview.fitting import FIT_STAGES, RegistrationResult, fit  # noqa: E402
-from woolview.pipeline import STAGES  # noqa: E402
+from woolview.pipeline import (
+    STAGES,  # noqa: E402
+    run_stages,  # noqa: E402
+)
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
 

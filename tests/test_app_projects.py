@@ -100,7 +100,7 @@ def _mutants(doc: dict, n: int, seed: int = 0):
 
 
 def test_markers_oops_is_a_message_from_file_open(qtbot, window, project_doc, tmp_path):
-    path, doc = project_doc
+    _path, doc = project_doc
     doc["markers"] = "oops"
     bad = tmp_path / "x.woolview"
     bad.write_text(json.dumps(doc))
@@ -113,7 +113,7 @@ def test_markers_oops_is_a_message_from_file_open(qtbot, window, project_doc, tm
 
 def test_damaged_display_settings_are_ignored_with_a_message(qtbot, window, project_doc,
                                                               tmp_path):
-    path, doc = project_doc
+    _path, doc = project_doc
     doc["ui"] = {"layers": [1, 2], "blend": 1e308, "overlay_mode": ["blend"]}
     doc["summary"]["stages"] = "x"
     bad = tmp_path / "y.woolview"
@@ -126,7 +126,7 @@ def test_damaged_display_settings_are_ignored_with_a_message(qtbot, window, proj
 
 
 def test_fuzzed_projects_never_crash_the_app(qtbot, window, project_doc, tmp_path):
-    path, doc = project_doc
+    _path, doc = project_doc
     opened = refused = 0
     for k, (what, text) in enumerate(_mutants(doc, 48)):
         bad = tmp_path / f"fuzz{k}.woolview"
@@ -151,7 +151,7 @@ def test_the_command_line_shows_the_message_and_keeps_running(qtbot, project_doc
                                                               monkeypatch):
     from woolview.app import main
 
-    path, doc = project_doc
+    _path, doc = project_doc
     doc["markers"] = "oops"
     bad = tmp_path / "x.woolview"
     bad.write_text(json.dumps(doc))

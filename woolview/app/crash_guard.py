@@ -21,8 +21,9 @@ def describe_unexpected(exc: BaseException) -> tuple[str, str]:
     """A one-line message and the traceback of an exception nobody expected."""
     first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
     text = f"{type(exc).__name__}: {first}" if first else type(exc).__name__
-    return (f"woolview hit an unexpected error ({text}). The session is still open; "
-            "save your work under a new name.", "".join(traceback.format_exception(exc)))
+    message = (f"woolview hit an unexpected error ({text}). The session is still open; "
+               "save your work under a new name.")
+    return message, "".join(traceback.format_exception(exc))
 
 
 def install(show_error: ShowError) -> Callable[..., None]:

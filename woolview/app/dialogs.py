@@ -26,6 +26,7 @@ from PySide6.QtWidgets import (
 from ..core.config import PRESETS
 from ..markers.export import FORMATS as MARKER_FORMATS
 
+
 def shortcut_rows(actions: list[QAction]) -> list[tuple[str, str]]:
     rows = []
     for a in actions:

@@ -10,8 +10,7 @@ from typing import Any
 from PySide6.QtCore import QObject, QSettings, QTimer, Signal
 
 from .. import project as pj
-from ..core.errors import WoolviewError
-from ..core.errors import ImageMismatchError
+from ..core.errors import ImageMismatchError, WoolviewError
 from ..io import dataset_pair_for, discover_dataset, find_pair_in_folder
 from ..project import Project
 from . import state

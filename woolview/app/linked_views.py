@@ -16,8 +16,8 @@ from .model import Selection, SessionModel
 from .panels import LayerPanel, OverlayPanel
 from .project_fields import OVERLAY_MODES, clean_ui
 from .views.error_view import ErrorView
-from .views.overlay_view import OverlayView
 from .views.link import RegionLink
+from .views.overlay_view import OverlayView
 from .views.pan_key import PanKey
 from .views.photo_view import PhotoView, ViewController
 

@@ -16,7 +16,13 @@ import re
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from ..markers.export import AFTER_ONLY_FILE, CSV_FILE, CVAT_FILE, JSON_FILE, LABELME_DIR
+from ..markers.export import (
+    AFTER_ONLY_FILE,
+    CSV_FILE,
+    CVAT_FILE,
+    JSON_FILE,
+    LABELME_DIR,
+)
 from ..outputs import INCOMPLETE, MANIFEST, RESULT_FILES
 from .session import Session
 

@@ -44,8 +44,8 @@ MOUSE_BINDINGS: tuple[tuple[str, str], ...] = (
     ("Left-drag (navigate, add modes)", "Pan; points never move"),
     ("Middle-drag, or Space + left-drag", "Pan, in every mode"),
     ("Click a point or marker", "Select it (the table follows)"),
-    ("Move points mode (E): drag a ringed point", "Move it; the deformation re-solves "
-     "while you drag and once more on release"),
+    ("Move points mode (E): drag a ringed point",
+     "Move it; the deformation re-solves while you drag and once more on release"),
     ("Right-click a point or marker", "Select it and open its menu"),
     ("Add correspondence mode (A)", "Click the before photo, then the same wool in the after photo"),
     ("Add marker mode (M)", "Click either photo; the colour class is the toolbar's"),

@@ -87,7 +87,7 @@ class EditViewBox(pg.ViewBox):
 class PhotoGraphicsView(pg.GraphicsView):
     """The graphics view of a :class:`PhotoView`: runs left-button gestures."""
 
-    def __init__(self, photo: "PhotoView") -> None:
+    def __init__(self, photo: PhotoView) -> None:
         super().__init__(background=(22, 23, 26))
         self.photo = photo
         self._gesture: Gesture | None = None
