@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import json
 import shutil
-from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,57 +14,20 @@ pytest.importorskip("pytestqt")
 from PySide6.QtCore import QPoint, Qt  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
+from tests.test_app_helpers import (  # noqa: E402,F401  (fixtures and the shared run)
+    SAMPLE,
+    _state_dir,
+    opened_with_result,
+    sample_result,
+    wait_final_solve,
+    window,
+)
 from woolview import project as pj  # noqa: E402
 from woolview.app import commands as cmd  # noqa: E402
-from woolview.app.main_window import MainWindow  # noqa: E402
 from woolview.app.model import Selection  # noqa: E402
 from woolview.core.config import preset  # noqa: E402
 from woolview.core.tables import MatchRow  # noqa: E402
 from woolview.project import load_project  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-SAMPLE = ROOT / "sample_data"
-
-
-@lru_cache(maxsize=1)
-def sample_result():
-    """One sparse registration of the sample pair, shared by the editing tests."""
-    from woolview.io import load_pair
-    from woolview.pipeline import register
-
-    return register(load_pair(SAMPLE / "before.png", SAMPLE / "after.png", name="sample"),
-                    preset("sparse"))
-
-
-@pytest.fixture(autouse=True)
-def _state_dir(tmp_path, monkeypatch):
-    monkeypatch.setenv("WOOLVIEW_STATE_DIR", str(tmp_path / "state"))
-
-
-@pytest.fixture
-def window(qtbot):
-    w = MainWindow(confirm=False, autosave_seconds=3600)
-    qtbot.addWidget(w)
-    w.resize(1400, 900)
-    w.show()
-    qtbot.waitExposed(w)
-    yield w
-    w.close()
-
-
-def wait_final_solve(qtbot, w: MainWindow, timeout: int = 20000) -> None:
-    m = w.model
-    qtbot.waitUntil(lambda: m.output is not None and not m.output.preview
-                    and m.output.generation == m._generation and m.solve_idle, timeout=timeout)
-
-
-def opened_with_result(qtbot, w: MainWindow, folder: Path = SAMPLE) -> None:
-    """Open a copy-free sample session and give it the shared registration."""
-    assert w.open_pair(folder / "before.png", folder / "after.png", name="sample")
-    with qtbot.waitSignal(w.taskFinished, timeout=20000):  # marker detection
-        pass
-    w.tasks.apply_run(sample_result())
-    qtbot.waitUntil(lambda: w.model.output is not None, timeout=10000)
 
 
 def test_open_sample_run_in_worker(qtbot, window):

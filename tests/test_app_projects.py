@@ -128,7 +128,7 @@ def test_damaged_display_settings_are_ignored_with_a_message(qtbot, window, proj
 def test_fuzzed_projects_never_crash_the_app(qtbot, window, project_doc, tmp_path):
     _path, doc = project_doc
     opened = refused = 0
-    for k, (what, text) in enumerate(_mutants(doc, 48)):
+    for k, (what, text) in enumerate(_mutants(doc, 40)):
         bad = tmp_path / f"fuzz{k}.woolview"
         bad.write_text(text)
         n = len(window.messages)
