@@ -6,7 +6,7 @@ import csv
 import functools
 import io
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -157,6 +157,12 @@ def method_task(job: MethodJob) -> PairRun:
     )
 
 
+def _travelling(dp: DatasetPair) -> DatasetPair:
+    """The pair with absolute paths, for a worker that has a working directory of its own."""
+    return replace(dp, **{k: None if getattr(dp, k) is None else Path(getattr(dp, k)).absolute()
+                          for k in ("before", "after", "before_markers", "after_markers")})
+
+
 def _mtimes(dp: DatasetPair) -> tuple[int, int]:
     return tuple(p.stat().st_mtime_ns if p is not None and p.exists() else -1
                  for p in (dp.before, dp.after))  # type: ignore[return-value]
@@ -215,7 +221,8 @@ def evaluate(
                          "use an in-process executor (SerialExecutor) with it")
     models: dict[str, Path] = {}
     if held_out_models is not None:
-        models = {dp.fleece: held_out_model_path(held_out_models, dp.fleece) for dp in pairs}
+        models = {dp.fleece: held_out_model_path(held_out_models, dp.fleece).absolute()
+                  for dp in pairs}
         missing = sorted({str(p) for p in models.values() if not p.is_file()})
         if missing:
             raise WoolviewError(f"held-out dense model(s) not found: {', '.join(missing)} "
@@ -224,7 +231,8 @@ def evaluate(
     truths: dict[str, object] = {}
     total = max(1, len(pairs) * len(methods))
     try:
-        for dp, got in executor.map_unordered(marker_truth_task, pairs, cancel=cancel,
+        sent = pairs if executor.in_process else [_travelling(dp) for dp in pairs]
+        for dp, got in executor.map_unordered(marker_truth_task, sent, cancel=cancel,
                                               label=lambda dp: dp.name):
             error = failure_message(got) if isinstance(got, BaseException) else got.get("error")
             if error is not None:
@@ -234,7 +242,7 @@ def evaluate(
                 truths[dp.name] = got["truth"]
         jobs = [MethodJob(dp, m, truths[dp.name], models.get(dp.fleece),
                           on_output if executor.in_process else None)
-                for dp in pairs if dp.name in truths for m in methods]
+                for dp in sent if dp.name in truths for m in methods]
         for job, got in executor.map_unordered(method_task, jobs, cancel=cancel,
                                                label=lambda j: f"{j.pair.name} {j.method}"):
             if isinstance(got, BaseException):
