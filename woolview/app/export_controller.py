@@ -181,6 +181,9 @@ class ExportController:
             self.prompts.show_error("Dataset export",
                                     "Choose a dataset folder and an output folder.")
             return
+        held = sorted(q.name for q in out.iterdir()) if out.is_dir() else []
+        if not self.may_write(out, confirm=bool(held), replaces=held):
+            return
         cfg = self.run_panel.config() if dlg.current.isChecked() else dlg.preset.currentText()
         if self.model.session is None:
             self.show_workspace()
