@@ -273,6 +273,241 @@ def _registration_arrays(folder: Path):
                                   a["after_mask"])
 
 
+@app.command("fit-material")
+@_guarded
+def fit_material_(
+    sources: list[Path] = typer.Argument(
+        ..., help="dataset folders (fleeceNN/SS_00.png ...), fleece folders or pair folders"),
+    out: Path = typer.Option(..., "-o", "--out", help="material file to write (.json); its "
+                             "fit (state, history, loss plot, best simulation) goes to "
+                             "<stem>_fit/ beside it"),
+    generations: int = typer.Option(8, help="CMA-ES generations (thesis: 8)"),
+    popsize: int = typer.Option(9, help="candidates per generation (thesis: 9)"),
+    device: str = typer.Option("cpu", help="cpu | cuda | cuda:N (one candidate per GPU on a cluster)"),
+    particles: int = typer.Option(50_000, help="particles per fleece (thesis: 50,000)"),
+    pairs: str = typer.Option("", help="only these pairs, e.g. fleece00/00,fleece02 (default all)"),
+    exclude: str = typer.Option("", help="leave these fleeces or pairs out, e.g. fleece04 (held out "
+                                "for the evaluation)"),
+    fit_params: str = typer.Option(
+        "youngs_modulus,fibre_scale,eta,inextensibility,sigma_crit", "--fit-params",
+        help="material parameters to fit (default the thesis's five, in their default bounds)"),
+    preset_name: str = typer.Option("dense", "--preset",
+                                    help="registration giving the correspondences and the pull"),
+    dense_model: Optional[Path] = typer.Option(
+        None, "--dense-model", help="dense classifier for those registrations (default: shipped)"),
+    held_out_models: Optional[Path] = typer.Option(
+        None, "--held-out-models", help="a dense model trained with --leave-one-out: each "
+        "training pair is registered with the model trained without its fleece, as "
+        "eval --held-out-models registers it"),
+    pull_speed: float = typer.Option(0.1, "--pull-speed", help="gripper speed of the inferred pulls, m/s"),
+    pull_model: str = typer.Option("region", "--pull-model", help="region (hold the whole "
+                                   "removed piece) | point (one disc per removed region)"),
+    hold_time: float = typer.Option(0.1, "--hold-time", help="time simulated after the pull, s"),
+    max_substeps: int = typer.Option(
+        100_000, "--max-substeps", help="a candidate needing more substeps scores as failed"),
+    clusters: int = typer.Option(800, help="SLIC fibre clusters"),
+    sigma0: float = typer.Option(0.25, "--sigma0", help="initial CMA-ES step in [0, 1] units"),
+    seed: int = typer.Option(0, help="seeds CMA-ES and the particles"),
+    start: Optional[Path] = typer.Option(None, "--start", help="start material JSON (default: "
+                                         "woolview's defaults)"),
+    restart: bool = typer.Option(False, "--restart", help="discard a stopped fit's state and "
+                                 "start again (default: resume it)"),
+    workers: Optional[int] = typer.Option(
+        None, "--workers", help="local Dask worker processes (0: this process, one candidate "
+        "at a time; default: sized to the machine)"),
+    scheduler: Optional[str] = typer.Option(
+        None, "--scheduler", help="address of a running Dask scheduler instead of a local cluster"),
+    best_frames: int = typer.Option(10, "--best-frames", help="frames of the best candidate's "
+                                    "simulation (0: do not write it)"),
+    quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
+) -> None:
+    """Fit the fracture simulation's material by CMA-ES so that simulated pulls look like the
+    real ones (thesis 5.3-5.6); resumable: run it again to go on after a stop."""
+    import shlex
+    import shutil
+    import time
+
+    from .core.atomic import atomic_write_json, atomic_write_text
+    from .core.config import preset
+    from .io.dataset import dataset_pair_for, discover_dataset, find_pair_in_folder
+    from .physics.fit import (
+        DEFAULT_SPACE,
+        FitSettings,
+        ParamRange,
+        fit_material,
+        fit_settings,
+        load_case,
+        plot_history,
+        prepare_case,
+        save_case,
+    )
+    from .physics.material import load_params
+    from .physics.pull import RegistrationArrays
+    from .pipeline import register as register_pair
+
+    if out.suffix.lower() != ".json":
+        raise WoolviewError(f"--out must name a .json file, got {out}")
+    if out.is_dir():
+        raise WoolviewError(f"--out {out} is a folder; give a .json file")
+    work = out.with_name(f"{out.stem}_fit")
+    found = []
+    for src in sources:
+        try:
+            found += discover_dataset(src)
+        except WoolviewError:
+            b, a = find_pair_in_folder(src)
+            found.append(dataset_pair_for(b, a, name=Path(src).name))
+    found = _select_pairs(found, pairs, sources[0]) if pairs.strip() else found
+    drop = [w.strip() for w in exclude.split(",") if w.strip()]
+    chosen = [p for p in found if not any(p.name == w or p.fleece == w for w in drop)]
+    chosen = list({p.name: p for p in chosen}.values())
+    if not chosen:
+        raise WoolviewError("no training pair left (check --pairs and --exclude)")
+    known = {r.name: r for r in DEFAULT_SPACE}
+    space = []
+    for name in [n.strip() for n in fit_params.split(",") if n.strip()]:
+        if name not in known:
+            raise WoolviewError(f"no default bounds for --fit-params {name!r}; choose from "
+                                f"{', '.join(known)} (or fit from Python with your own ParamRange)")
+        space.append(known[name])
+    start_material = load_params(start).material if start is not None else None
+    base = FitSettings()
+    settings = fit_settings(
+        space=[ParamRange(**r.model_dump()) for r in space], popsize=popsize,
+        generations=generations, sigma0=sigma0, seed=seed,
+        start=start_material or base.start,
+        solver=base.solver.model_copy(update={"hold_time": hold_time}),
+        max_substeps=max_substeps, particles=particles, clusters=clusters, pull_speed=pull_speed,
+        pull_model=pull_model)
+    if restart and work.exists():
+        shutil.rmtree(work)
+    state = work / "state.json"
+    cases_dir = work / "cases"
+    if dense_model is not None and held_out_models is not None:
+        raise WoolviewError("give either --dense-model or --held-out-models, not both")
+    cfg = preset(preset_name)
+    if dense_model is not None:
+        cfg = cfg.with_overrides({"dense.model_path": str(dense_model)})
+    models = {}
+    if held_out_models is not None:
+        from .dense.model import held_out_model_path
+
+        models = {dp.fleece: held_out_model_path(held_out_models, dp.fleece) for dp in chosen}
+        missing = sorted({str(p) for p in models.values() if not p.is_file()})
+        if missing:
+            raise WoolviewError(f"held-out dense model(s) not found: {', '.join(missing)}")
+    t0 = time.perf_counter()
+    case_paths = []
+    with _StageProgress(enabled=not quiet) as bar:
+        for dp in chosen:
+            path = cases_dir / f"{dp.name.replace('/', '_')}.npz"
+            if not path.is_file():
+                pair = dp.load()
+                pcfg = (cfg.with_overrides({"dense.model_path": str(models[dp.fleece])})
+                        if dp.fleece in models and cfg.densify else cfg)
+                r = register_pair(pair, pcfg, progress=bar)
+                c = r.correspondences
+                reg = RegistrationArrays(r.removed, r.before_mask, r.after_mask, c.before_xy,
+                                         c.after_xy)
+                save_case(prepare_case(dp.name, pair.before, reg, settings), path)
+            case_paths.append(path)
+    t_cases = time.perf_counter() - t0
+    if state.exists() and not quiet:
+        console.print(f"resuming the fit in {escape(str(work))} (--restart to start again)",
+                      highlight=False)
+
+    def show(rec: dict) -> None:
+        if quiet:
+            return
+        values = "  ".join(f"{k}={v:.4g}" for k, v in rec["params"].items())
+        if rec["ok"]:
+            terms = (f"corr {rec['corr']:.3f} pixel {rec['pixel']:.3f} "
+                     f"(RMSE {rec['corr_rmse_px']:.1f} px)")
+        else:
+            errs = {t.get("error", "") for t in rec["cases"].values() if not t["ok"]}
+            terms = "failed: " + "; ".join(sorted(errs))[:120]
+        out_console.print(f"g{rec['generation']} c{rec['index']}: loss {rec['loss']:.4f}  "
+                          f"{terms}  {values}  [{rec['seconds']:.1f} s]")
+
+    with _executor(workers, 1, scheduler, None, max_workers=popsize * len(case_paths),
+                   quiet=quiet) as executor:
+        where = executor.describe()
+        t1 = time.perf_counter()
+        bar = Progress(TextColumn("{task.description:<10}"), BarColumn(),
+                       TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
+                       console=console, disable=quiet)
+        with bar:
+            task = bar.add_task("fit", total=1.0)
+            result = fit_material(case_paths, settings, state_path=state, executor=executor,
+                                  device=device, on_candidate=show,
+                                  progress=lambda _s, f: bar.update(task, completed=f))
+        t_fit = time.perf_counter() - t1
+    atomic_write_text(out, result.params().model_dump_json(indent=2) + "\n")
+    rows = result.history_rows()
+    keys = list(rows[0]) if rows else []
+    atomic_write_text(work / "history.csv", "\n".join(
+        [",".join(keys)] + [",".join("" if r[k] is None else str(r[k]) for k in keys)
+                            for r in rows]) + "\n")
+    plot_history(result, work / "loss.png")
+    seconds = [t.get("seconds", 0.0) for c in (
+        ([result.start] if result.start else []) + [c for g in result.generations
+                                                    for c in g["candidates"]])
+               for t in c["cases"].values()]
+    card = {
+        "material": out.name,
+        "command": shlex.join([
+            "woolview", "fit-material", *map(str, sources), "-o", str(out),
+            "--generations", str(generations), "--popsize", str(popsize), "--device", device,
+            "--particles", str(particles), *(["--pairs", pairs] if pairs.strip() else []),
+            *(["--exclude", exclude] if drop else []), "--fit-params", fit_params,
+            "--preset", preset_name, *(["--dense-model", str(dense_model)] if dense_model else []),
+            *(["--held-out-models", str(held_out_models)] if held_out_models else []),
+            "--pull-speed", str(pull_speed), "--pull-model", pull_model, "--hold-time", str(hold_time),
+            "--max-substeps", str(max_substeps), "--clusters", str(clusters),
+            "--sigma0", str(sigma0), "--seed", str(seed),
+            *(["--start", str(start)] if start else [])]),
+        "pairs": [dp.name for dp in chosen],
+        "excluded": drop,
+        "registration": {"preset": preset_name, "dense_model": (
+            str(dense_model) if dense_model else
+            {f: str(p) for f, p in models.items()} if models else "(shipped)")},
+        "settings": {**settings.fingerprint(), "generations": settings.generations},
+        "device": device,
+        "executor": where,
+        "best": result.best | {"cases": {k: {kk: vv for kk, vv in v.items() if kk != "key"}
+                                         for k, v in result.best["cases"].items()}},
+        "start": None if result.start is None else {
+            k: result.start.get(k) for k in ("loss", "corr", "pixel", "corr_rmse_px",
+                                             "pixel_error")},
+        "best_per_generation": [g.get("best_loss") for g in result.generations],
+        "seconds": {"registrations": round(t_cases, 1), "fit_wall": round(t_fit, 1),
+                    "tasks": len(seconds), "task_mean": round(sum(seconds) / max(len(seconds), 1), 2),
+                    "task_total": round(sum(seconds), 1)},
+        "cma": result.state.get("cma"),
+    }
+    atomic_write_json(work / "card.json", card)
+    out_console.print(
+        f"best loss {result.loss:.4f} (start {card['start']['loss'] if card['start'] else float('nan'):.4f})"
+        f" at generation {result.best['generation']} candidate {result.best['index']}: "
+        + "  ".join(f"{k}={v:.4g}" for k, v in result.best["params"].items()))
+    out_console.print(f"{card['seconds']['tasks']} simulations, fit {t_fit:.1f} s on {where}")
+    if best_frames > 0:
+        from .physics import run_simulation
+
+        first = chosen[0]
+        case = load_case(case_paths[0])
+        reg = RegistrationArrays(case.removed, case.before_mask, case.after_mask,
+                                 case.before_xy, case.after_xy)
+        best_dir = work / "best"
+        with _StageProgress(enabled=not quiet) as bar:
+            run_simulation(first.before, first.after, best_dir, particles=particles, device=device,
+                           params=result.params(), pull=case.pull, frames=best_frames,
+                           clusters=clusters, registration=reg, seed=seed, progress=bar)
+        out_console.print(f"best candidate's simulation of {first.name}: {best_dir}/")
+    out_console.print(f"wrote {out} and {work}/ (state.json, history.csv, loss.png, card.json"
+                      f"{', best/' if best_frames > 0 else ''})")
+
+
 @app.command("eval")
 @_guarded
 def eval_(

@@ -1,7 +1,7 @@
 """Run the registration stages a configuration names.
 
-``register(pair, config)`` = segment + detect + match + filter (+ densify) +
-:func:`woolview.fitting.fit`. It is the single entry point of the command line,
+``register(pair, config)`` = segment + detect + match + filter (+ densify)
+(+ simulate) + :func:`woolview.fitting.fit`. It is the single entry point of the command line,
 the batch tools, the evaluation and the desktop app; everything after the
 correspondences is the fit any caller of :mod:`woolview.fitting` gets.
 """
@@ -21,16 +21,18 @@ from .fitting import FIT_STAGES, RegistrationResult, fit, fit_deformation, fleec
 __all__ = ["OPTIONAL_STAGES", "STAGES", "RegistrationResult", "detection_scale",
            "filter_matches", "register", "run_stages"]
 
-STAGES = ("segment", "features", "match", "filter", "dense", *FIT_STAGES[1:])
-"""Progress stages of :func:`register`, in order (``dense`` only when densifying)."""
-OPTIONAL_STAGES = ("dense",)
+STAGES = ("segment", "features", "match", "filter", "dense", "physics", *FIT_STAGES[1:])
+"""Progress stages of :func:`register`, in order (``dense`` only when densifying,
+``physics`` only when simulating)."""
+OPTIONAL_STAGES = ("dense", "physics")
 
 
 def run_stages(config: RegistrationConfig) -> tuple[str, ...]:
     """The progress stages :func:`register` reports for ``config``, in order."""
     if config.deform.method == "none":
         return ("segment", *FIT_STAGES[1:])
-    return tuple(s for s in STAGES if s != "dense" or config.densify)
+    return tuple(s for s in STAGES if (s != "dense" or config.densify)
+                 and (s != "physics" or config.simulate))
 
 
 def detection_scale(shape: tuple[int, int], detect_size: int) -> float:
@@ -133,6 +135,11 @@ def register(
                             deformation=predictor, progress=progress, cancel=cancel)
         correspondences = Matches.concatenate([kept, grown.matches])
         stages["dense"] = grown.summary()
+    if config.simulate:
+        with timed(timings, "physics", progress, cancel):
+            added, stages["physics"] = _physics_stage(pair, correspondences, masks, config,
+                                                      progress=progress, cancel=cancel)
+        correspondences = Matches.concatenate([correspondences, added])
 
     result = fit(pair, correspondences, config, masks=masks, timings=timings,
                  progress=progress, cancel=cancel)
@@ -140,3 +147,35 @@ def register(
     result.putative, result.inliers = putative, inliers
     result.stages = stages
     return result
+
+
+def _physics_stage(pair: ImagePair, correspondences: Matches,
+                   masks: tuple[np.ndarray, np.ndarray], config: RegistrationConfig, *,
+                   progress: ProgressCallback | None, cancel: CancelArg
+                   ) -> tuple[Matches, dict]:
+    """Physics correspondences (thesis fig. 5.1): the sparse + dense correspondences
+    are fitted once to find the removed wool, the pull inferred from that
+    registration is simulated with the fitted material, and the stretched wool
+    near the tear with no match near it becomes ``physics`` matches. A pair whose
+    registration removed no wool has no tear to simulate: the stage adds nothing
+    and says so."""
+    from .core.errors import EmptyMaskError
+    from .physics.correspond import load_material, physics_correspondences
+    from .physics.pull import RegistrationArrays
+
+    pc = config.physics
+    params = load_material(pc.material_path)
+    interim = fit(pair, correspondences, config, masks=masks, cancel=cancel)
+    reg = RegistrationArrays(interim.removed, masks[0], masks[1], correspondences.before_xy,
+                             correspondences.after_xy)
+    material = str(pc.material_path) if pc.material_path is not None else "(shipped)"
+    try:
+        out = physics_correspondences(
+            pair.before, reg, params=params, particles=pc.particles, device=pc.device,
+            pull_speed=pc.pull_speed, pull_model=pc.pull_model, clusters=pc.clusters, band_px=pc.band_px,
+            max_damage=pc.max_damage, min_stretch=pc.min_stretch, gap_px=pc.gap_px,
+            spacing_px=pc.spacing_px, anchor_k=pc.anchor_k, max_travel=pc.max_travel,
+            weight=pc.weight, seed=config.seed, progress=progress, cancel=cancel)
+    except EmptyMaskError as exc:
+        return Matches.empty("physics"), {"matches": 0, "skipped": str(exc), "material": material}
+    return out.matches, {**out.summary(), "material": material}

@@ -179,6 +179,43 @@ class DenseConfig(_Stage):
     )
 
 
+class PhysicsConfig(_Stage):
+    """Physics correspondences from a simulated pull (thesis ch. 5, fig. 5.1).
+
+    The defaults are those the shipped material was fitted with (particles, pull
+    speed, fibre clusters): a material is fitted at one resolution and pull speed and
+    behaves differently at others.
+    """
+
+    particles: int = Field(10_000, ge=100, le=5_000_000, description="particles in the fleece")
+    device: str = Field(
+        "cpu", pattern=r"^(cpu|cuda(:\d+)?)$", description="Warp device: cpu, cuda or cuda:N")
+    material_path: Path | None = Field(
+        None, description="fitted material (a woolview fit-material output); None: the one "
+        "shipped inside the package")
+    pull_speed: float = Field(0.3, gt=0.0, le=10.0, description="gripper speed of the inferred pull, m/s")
+    pull_model: Literal["region", "point"] = Field(
+        "region", description="hold the whole removed piece (region) or one disc per removed "
+        "region (point)")
+    clusters: int = Field(800, ge=1, le=100_000, description="SLIC fibre clusters")
+    band_px: float = Field(
+        120.0, gt=0.0, le=10_000.0, description="only particles this close to the removed wool are used")
+    max_damage: float = Field(0.3, ge=0.0, le=1.0, description="more damaged (torn) particles are left out")
+    min_stretch: float = Field(
+        0.05, ge=0.0, le=10.0, description="local principal stretch must exceed 1 + this")
+    gap_px: float = Field(
+        15.0, ge=0.0, le=10_000.0, description="a particle with a sparse or dense match this close is left out")
+    spacing_px: float = Field(
+        15.0, gt=0.0, le=10_000.0, description="at most one physics correspondence per cell of this size")
+    anchor_k: int = Field(
+        8, ge=0, le=256, description="anchor the simulated motion to this many nearest matches (0: raw)")
+    max_travel: float = Field(
+        0.5, gt=0.0, le=1.0, description="particles moved further than this share of the grippers' "
+        "travel went with the torn piece and are left out")
+    weight: float = Field(
+        1.0, ge=0.0, le=MAX_ORIGIN_WEIGHT, description="weight of each physics correspondence")
+
+
 class SkirtingConfig(_Stage):
     min_area: int = Field(200, ge=0, le=INT32_MAX, description="smallest removed region kept, px")
     smooth_radius: int = Field(3, ge=0, le=256, description="smoothing of the removed mask, px")
@@ -196,6 +233,9 @@ class RegistrationConfig(_Stage):
     skirting: SkirtingConfig = SkirtingConfig()
     densify: bool = Field(False, description="grow dense matches to the edge (thesis ch. 4)")
     dense: DenseConfig = DenseConfig()
+    simulate: bool = Field(
+        False, description="add physics correspondences from a simulated pull (thesis ch. 5)")
+    physics: PhysicsConfig = PhysicsConfig()
     seed: int = Field(
         0, ge=0, le=INT32_MAX, description="seeds FLANN, RANSAC and TPS thinning (a C int)"
     )
@@ -205,6 +245,9 @@ class RegistrationConfig(_Stage):
         if self.densify and self.deform.method == "none":
             raise ValueError("the dense stage grows matches for a deformation model: "
                              "densify needs deform.method other than 'none'")
+        if self.simulate and self.deform.method == "none":
+            raise ValueError("the physics stage adds matches for a deformation model: "
+                             "simulate needs deform.method other than 'none'")
         return self
 
     def with_overrides(self, overrides: dict[str, Any]) -> "RegistrationConfig":
@@ -232,10 +275,18 @@ PRESETS: dict[str, dict[str, Any]] = {
         "deform.method": "arap",
         "densify": True,
     },
+    "physics": {
+        "filter.method": "arap",
+        "deform.method": "arap",
+        "densify": True,
+        "simulate": True,
+    },
 }
 """Named thesis variants: ``rigid`` = SIFT + RANSAC + affine; ``sparse`` = SIFT +
 ARAP filter + ARAP deformation (chapter 3 with the section 4.6 deformation);
-``dense`` = ``sparse`` + the sparse-to-dense growth of chapter 4."""
+``dense`` = ``sparse`` + the sparse-to-dense growth of chapter 4; ``physics`` =
+``dense`` + correspondences from the simulated pull of chapter 5 (experimental:
+see the README's measurements)."""
 
 
 def _set_dotted(data: dict, key: str, value: Any) -> None:

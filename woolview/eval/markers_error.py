@@ -14,6 +14,10 @@ MM_PER_PX = 0.54
 MOVED_PX = 20.0
 """Markers whose true displacement exceeds this are "moved"."""
 
+EDGE_BAND_PX = 50.0
+"""Markers whose after position lies within this of the after-fleece edge are in the
+"edge band", where the wool stretched and the skirting line is decided."""
+
 
 @dataclass
 class MarkerErrors:
@@ -31,6 +35,9 @@ class MarkerErrors:
     removed_truth, removed_predicted : (M,) bool
         For every before marker: removed according to the truth / lies in the
         method's removed mask.
+    edge_distance : (N,) px or None
+        Distance of each after marker to the after-fleece edge (0 outside the
+        after fleece); None when no after mask was given.
     """
 
     before_xy: np.ndarray
@@ -40,10 +47,18 @@ class MarkerErrors:
     displacement: np.ndarray
     removed_truth: np.ndarray
     removed_predicted: np.ndarray
+    edge_distance: np.ndarray | None = None
 
     @property
     def moved(self) -> np.ndarray:
         return self.displacement > MOVED_PX
+
+    @property
+    def near_edge(self) -> np.ndarray:
+        """Markers within :data:`EDGE_BAND_PX` of the after-fleece edge (none without a mask)."""
+        if self.edge_distance is None:
+            return np.zeros(len(self.error), bool)
+        return self.edge_distance <= EDGE_BAND_PX
 
     def removed_precision_recall(self) -> tuple[float, float]:
         return precision_recall(self.removed_predicted, self.removed_truth)
@@ -59,11 +74,14 @@ def precision_recall(predicted: np.ndarray, truth: np.ndarray) -> tuple[float, f
     return p, r
 
 
-def marker_errors(map_x: np.ndarray, map_y: np.ndarray, removed: np.ndarray, gt) -> MarkerErrors:
+def marker_errors(map_x: np.ndarray, map_y: np.ndarray, removed: np.ndarray, gt, *,
+                  after_mask: np.ndarray | None = None) -> MarkerErrors:
     """Compare a dense map and removed mask with marker correspondences ``gt``.
 
     ``gt`` is a :class:`woolview.markers.MarkerCorrespondences` (or anything with
-    ``before_xy``, ``after_xy`` and ``removed``).
+    ``before_xy``, ``after_xy`` and ``removed``). With ``after_mask`` (the after
+    fleece) each marker also gets its distance to the after-fleece edge, for the
+    edge-band figures.
     """
     kept = ~np.asarray(gt.removed, bool)
     b = np.asarray(gt.before_xy, np.float64)[kept]
@@ -75,7 +93,16 @@ def marker_errors(map_x: np.ndarray, map_y: np.ndarray, removed: np.ndarray, gt)
     inside = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
     rem_pred = np.zeros(len(xy), bool)
     rem_pred[inside] = removed[xy[inside, 1], xy[inside, 0]]
-    return MarkerErrors(b, a, pred, err, np.linalg.norm(a - b, axis=1), ~kept, rem_pred)
+    edge = None
+    if after_mask is not None:
+        from ..segment import edge_distance
+
+        dist = edge_distance(after_mask)
+        ah, aw = dist.shape
+        ax = np.clip(np.round(a[:, 0]).astype(int), 0, aw - 1)
+        ay = np.clip(np.round(a[:, 1]).astype(int), 0, ah - 1)
+        edge = dist[ay, ax].astype(np.float64)
+    return MarkerErrors(b, a, pred, err, np.linalg.norm(a - b, axis=1), ~kept, rem_pred, edge)
 
 
 def summarise(errors: list[MarkerErrors]) -> dict[str, float]:
@@ -84,8 +111,13 @@ def summarise(errors: list[MarkerErrors]) -> dict[str, float]:
     moved = np.concatenate([e.error[e.moved] for e in errors]) if errors else np.empty(0)
     rp = np.concatenate([e.removed_predicted for e in errors]) if errors else np.empty(0, bool)
     rt = np.concatenate([e.removed_truth for e in errors]) if errors else np.empty(0, bool)
+    edge_sel = [e for e in errors if e.edge_distance is not None]
+    edge = np.concatenate([e.error[e.near_edge] for e in edge_sel]) if edge_sel else np.empty(0)
+    edge_moved = (np.concatenate([e.error[e.near_edge & e.moved] for e in edge_sel])
+                  if edge_sel else np.empty(0))
     out: dict[str, float] = {}
-    for prefix, values in (("", err), ("moved_", moved)):
+    for prefix, values in (("", err), ("moved_", moved), ("edge_", edge),
+                           ("edge_moved_", edge_moved)):
         s = error_stats(values)
         out[f"{prefix}n"] = s["n"]
         for k in ("mean", "median", "p90"):
@@ -93,6 +125,7 @@ def summarise(errors: list[MarkerErrors]) -> dict[str, float]:
             out[f"{prefix}{k}_mm"] = s[k] * MM_PER_PX
     out["undefined"] = int(np.isnan(err).sum())
     out["moved_undefined"] = int(np.isnan(moved).sum())
+    out["edge_undefined"] = int(np.isnan(edge).sum())
     p, r = precision_recall(rp, rt)
     out["removed_markers"] = int(rt.sum())
     out["removed_precision"] = p

@@ -6,6 +6,9 @@ it and how they move (from the user, or inferred from a registration); and
 :func:`simulate` pulls it with MLS-MPM and anisotropic phase-field damage, giving
 particle positions and damage at frames and the paths of tracked points.
 :func:`run_simulation` does all of it from two photo files to an output folder.
+:func:`fit_material` fits the material by CMA-ES so that simulated pulls look like
+the real ones (5.3-5.6), and :func:`physics_correspondences` turns a simulated
+pull into ``physics`` correspondences near the tear (fig. 5.1).
 
 Names load on first use, so importing this package does not start Warp.
 """
@@ -51,6 +54,22 @@ _LAZY = {
     "damage_rgb": ".render",
     "particle_mask": ".render",
     "render_particles": ".render",
+    "FitCase": ".fit",
+    "FitError": ".fit",
+    "FitResult": ".fit",
+    "FitSettings": ".fit",
+    "ParamRange": ".fit",
+    "evaluate_candidate": ".fit",
+    "fit_material": ".fit",
+    "load_case": ".fit",
+    "plot_history": ".fit",
+    "prepare_case": ".fit",
+    "save_case": ".fit",
+    "score_simulation": ".fit",
+    "PhysicsCorrespondences": ".correspond",
+    "load_material": ".correspond",
+    "physics_correspondences": ".correspond",
+    "shipped_material_path": ".correspond",
     "SimulationResult": ".driver",
     "run_simulation": ".driver",
     "simulate": ".driver",
