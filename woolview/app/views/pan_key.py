@@ -6,7 +6,7 @@ from collections.abc import Callable, Iterable
 
 from PySide6.QtCore import QEvent, QObject, Qt
 from PySide6.QtGui import QKeyEvent
-from PySide6.QtWidgets import QApplication, QWidget
+from PySide6.QtWidgets import QWidget
 
 __all__ = ["PanKey"]
 
@@ -14,10 +14,10 @@ __all__ = ["PanKey"]
 class PanKey(QObject):
     """Tracks Space for ``widgets`` (the photo views' graphics views).
 
-    Space counts when it is pressed in one of them (they take the focus on a
-    click) or while the pointer is over one; the key event is then consumed, so
-    that it does not also press a focused button. ``changed`` is called when
-    the key goes down or up (the views update their pointer shape).
+    Space counts when one of them has the keyboard focus (a click on a photo
+    gives it); the key event is consumed there. ``changed`` is called when the
+    key goes down or up (the views update their pointer shape). The filter sits
+    on those widgets only, not on the application, so no other event pays for it.
     """
 
     def __init__(self, widgets: Iterable[QWidget], changed: Callable[[], None],
@@ -26,15 +26,9 @@ class PanKey(QObject):
         self.widgets = list(widgets)
         self.changed = changed
         self.held = False
-        app = QApplication.instance()
-        if app is not None:
-            app.installEventFilter(self)
-
-    def _ours(self, obj: QObject) -> bool:
         for w in self.widgets:
-            if obj is w or obj is w.viewport() or w.viewport().underMouse():  # type: ignore[attr-defined]
-                return True
-        return False
+            w.installEventFilter(self)
+            w.viewport().installEventFilter(self)  # type: ignore[attr-defined]
 
     def _set(self, on: bool) -> None:
         if on != self.held:
@@ -50,8 +44,6 @@ class PanKey(QObject):
                     Qt.KeyboardModifier.NoModifier, Qt.KeyboardModifier.KeypadModifier):
                 return False
             if t == QEvent.Type.KeyPress:
-                if not self.held and not self._ours(obj):
-                    return False
                 if not key.isAutoRepeat():
                     self._set(True)
                 return True
@@ -60,6 +52,6 @@ class PanKey(QObject):
             if not key.isAutoRepeat():
                 self._set(False)
             return True
-        if t == QEvent.Type.ApplicationDeactivate and self.held:
+        if t == QEvent.Type.FocusOut and self.held:  # the key-up may go elsewhere
             self._set(False)
         return False
