@@ -249,11 +249,28 @@ def _depth(obj: Any) -> int:
     return deepest
 
 
+_PLAIN = {
+    "dict_type": "must be an object ({...})",
+    "model_type": "must be an object ({...})",
+    "model_attributes_type": "must be an object ({...})",
+    "list_type": "must be a list ([...])",
+    "string_type": "must be text",
+    "bool_type": "must be true or false",
+    "int_type": "must be a whole number",
+    "int_parsing": "must be a whole number",
+    "float_type": "must be a number",
+    "float_parsing": "must be a number",
+    "finite_number": "must be a finite number",
+}
+"""Plain words for pydantic's error types a user meets in a damaged project."""
+
+
 def _validation_message(exc: ValidationError, source: str) -> str:
     first = exc.errors()[0]
     loc = [str(x) for x in first["loc"]]
     where = ".".join(loc).replace("schema_", "schema")
     msg = re.sub(r" or instance of \w+", "", str(first["msg"]).removeprefix("Value error, "))
+    msg = _PLAIN.get(str(first["type"]), msg)
     if first["type"] == "missing":
         return f"{source} is damaged: the entry {where!r} is missing"
     if first["type"] not in ("value_error", "assertion_error") and "input" in first:
