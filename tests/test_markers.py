@@ -322,3 +322,12 @@ def test_truth_of_a_jpeg_dataset_loads_through_its_own_paths(tmp_path: Path) -> 
     jpeg = load_marker_truth(dp)
     png = load_marker_truth(next(p for p in find_pairs(DATASET / "fleece02") if p.step == "00"))
     assert abs(len(jpeg) - len(png)) <= 3 and jpeg.n_matched >= 0.9 * png.n_matched
+
+
+def test_marker_truth_from_photos_in_memory() -> None:
+    """Marker photos already in memory (the app's resized ones) give the same truth."""
+    image, clean, _, _, _ = _scene(0)
+    dp = DatasetPair("f", "00", None, None)
+    corr = load_marker_truth(dp, clean=(clean, clean), marked=(image, image))
+    assert len(corr) >= 10 and corr.n_matched == len(corr)
+    np.testing.assert_allclose(corr.after_xy, corr.before_xy, atol=1e-6)

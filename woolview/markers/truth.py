@@ -28,6 +28,7 @@ def load_marker_truth(
     pair: DatasetPair,
     *,
     clean: tuple[np.ndarray | None, np.ndarray | None] | None = None,
+    marked: tuple[np.ndarray, np.ndarray] | None = None,
     max_distance: float = 40.0,
     rough_transform: str | np.ndarray = "affine",
     progress: ProgressCallback | None = None,
@@ -44,6 +45,9 @@ def load_marker_truth(
     clean : (before, after) arrays, optional
         The unmarked photos already in memory (skips reading them again); an
         entry whose shape differs from its marker photo is not used.
+    marked : (before_markers, after_markers) arrays, optional
+        The marker photos already in memory (e.g. resized to the pair); then the
+        pair's marker paths are not read and need not exist.
     max_distance, rough_transform
         See :func:`~woolview.markers.match_markers`.
     progress : callable(stage, fraction), optional
@@ -62,11 +66,12 @@ def load_marker_truth(
     ImageLoadError
         A marker photo cannot be read.
     """
-    if pair.before_markers is None or pair.after_markers is None:
-        missing = "before" if pair.before_markers is None else "after"
-        raise DatasetError(f"{pair.name}: the {missing} marker photo is missing")
+    if marked is None:
+        if pair.before_markers is None or pair.after_markers is None:
+            missing = "before" if pair.before_markers is None else "after"
+            raise DatasetError(f"{pair.name}: the {missing} marker photo is missing")
+        marked = (load_image(pair.before_markers), load_image(pair.after_markers))
     report(progress, "markers", 0.0)
-    marked = (load_image(pair.before_markers), load_image(pair.after_markers))
     given = clean if clean is not None else (None, None)
     found = []
     for k, (image, path) in enumerate(zip(marked, (pair.before, pair.after))):
