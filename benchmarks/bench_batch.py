@@ -45,6 +45,15 @@ def _cpu_seconds() -> float:
 
 
 def _peak_mb() -> float:
+    """This process's peak resident memory (VmHWM: a spawned worker's own, where
+    ``ru_maxrss`` would carry over the peak of the process that started it)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 

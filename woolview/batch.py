@@ -11,9 +11,11 @@ configuration (``"batch"``). With ``resume`` a pair is skipped when its folder p
 marked ``INCOMPLETE.txt`` or without its manifest, is never taken as done) and the
 recorded hashes match the photos and configuration of this run.
 
-Memory: a task holds one pair. A ``sparse`` registration of the shared 2464 x 1028
-photos peaks about 0.5 GB above a worker process's 0.17 GB (``dense``: 0.7 GB); the
-default worker count leaves :data:`PAIR_MEMORY_BYTES` per running pair.
+Memory: a task holds one pair. A registration of the shared 2464 x 1028 photos takes a
+Dask worker from 0.19 GB to a peak of about 0.57 GB (``sparse`` and ``dense`` alike; in
+one process without Dask's eager release of freed memory, 0.68 GB ``sparse`` and
+0.87 GB ``dense``); the default worker count leaves :data:`PAIR_MEMORY_BYTES` per
+running pair.
 
 :func:`export_dataset` (the desktop app's dataset export) registers a dataset with
 the same task, in this process by default, and adds the marker export.
