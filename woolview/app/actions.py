@@ -15,9 +15,11 @@ from . import state
 from .dialogs import ShortcutsDialog
 from .export_controller import ExportController
 from .file_controller import FileController
+from .gripper_tool import GRIPPER_BINDINGS
 from .linked_views import LinkedViews
 from .model import SessionModel
 from .panels import swatch
+from .simulate_controller import SimulateController
 from .style import MARKER_COLOURS
 from .task_controller import TaskController
 from .tools import MODE_TITLES, MOUSE_BINDINGS, EditTools
@@ -25,7 +27,7 @@ from .tools import MODE_TITLES, MOUSE_BINDINGS, EditTools
 __all__ = ["WindowActions"]
 
 _NEEDS_SESSION = ("save", "save_as", "close", "run", "refit", "mode_move", "mode_add_match",
-                  "mode_add_marker", "mode_pair_markers")
+                  "mode_add_marker", "mode_pair_markers", "mode_grippers", "import_pull")
 TOOLBAR: tuple[str | None, ...] = (
     "open_project", "save", None, "previous_pair", "next_pair", None, "run", "cancel", None, "mode_navigate", "mode_move",
     "mode_add_match", "mode_add_marker", "mode_pair_markers", "colour", None, "undo", "redo",
@@ -60,15 +62,18 @@ class WindowActions:
 
     def __init__(self, window: QMainWindow, model: SessionModel, tools: EditTools,
                  views: LinkedViews, files: FileController, tasks: TaskController,
-                 exports: ExportController, docks: Iterable[QDockWidget]) -> None:
+                 exports: ExportController, docks: Iterable[QDockWidget],
+                 simulation: SimulateController) -> None:
         self.window = window
         self.model = model
         self.tools = tools
         self.tasks = tasks
         self.files = files
+        self.simulation = simulation
         self.all: list[QAction] = []
         self.act: dict[str, QAction] = {}
         self._build_actions(files, views, exports)
+        self._build_simulate_actions(simulation)
         self._build_menus(files, list(docks))
         self._build_toolbar()
         tools.modeChanged.connect(lambda mode: self.act[f"mode_{mode}"].setChecked(True))
@@ -130,7 +135,8 @@ class WindowActions:
                                 ("move", "E", "Move points"),
                                 ("add_match", "A", "Add correspondence"),
                                 ("add_marker", "M", "Add marker"),
-                                ("pair_markers", "P", "Pair markers")):
+                                ("pair_markers", "P", "Pair markers"),
+                                ("grippers", "G", "Place grippers")):
             a = A(text, lambda m=mode: tools.set_mode(m), key, MODE_TITLES[mode], True)
             self.mode_group.addAction(a)
             act[f"mode_{mode}"] = a
@@ -167,6 +173,22 @@ class WindowActions:
         act["export_dataset"] = A("&Dataset export…", exports.export_dataset_dialog)
         act["help"] = A("&Keyboard shortcuts", self.show_shortcuts, ["F1", "?"])
 
+    def _build_simulate_actions(self, sim: SimulateController) -> None:
+        A, act = self._action, self.act
+        act["simulate"] = A("&Simulate the pull", lambda: sim.start_simulation(), "Ctrl+Shift+P",
+                            "Simulate the pull that tore the fleece (AnisoMPM fracture), in the "
+                            "background")
+        act["cancel_simulation"] = A("Cancel si&mulation", sim.cancel)
+        act["gripper_larger"] = A("Selected gripper larger", lambda: sim.resize_selected(True),
+                                  ["+", "="])
+        act["gripper_smaller"] = A("Selected gripper smaller", lambda: sim.resize_selected(False),
+                                   "-")
+        act["import_pull"] = A("&Import a pull (JSON)…", lambda: sim.import_pull())
+        act["export_pull"] = A("&Pull (JSON)…", lambda: sim.export_pull())
+        act["export_simulation"] = A("Simulation &results…", lambda: sim.export_results())
+        sim.runningChanged.connect(lambda _running: self.update())
+        sim.runChanged.connect(self.update)
+
     def _build_menus(self, files: FileController, docks: list[QDockWidget]) -> None:
         act = self.act
         mb = self.window.menuBar()
@@ -188,7 +210,7 @@ class WindowActions:
             m.addAction(act[k])
         m.addSeparator()
         for k in ("mode_navigate", "mode_move", "mode_add_match", "mode_add_marker",
-                  "mode_pair_markers"):
+                  "mode_pair_markers", "mode_grippers"):
             m.addAction(act[k])
         m.addSeparator()
         for k in ("delete", "toggle_active", "unpair", "escape"):
@@ -207,11 +229,13 @@ class WindowActions:
         for dock in docks:
             m.addAction(dock.toggleViewAction())
         m = mb.addMenu("&Run")
-        for k in ("run", "cancel", "refit", "markers"):
-            m.addAction(act[k])
+        for k in ("run", "cancel", "refit", "markers", None, "simulate", "cancel_simulation",
+                  "import_pull"):
+            m.addSeparator() if k is None else m.addAction(act[k])
         m = mb.addMenu("E&xport")
         for k in ("export_all", None, "export_geojson", "export_svg", "export_masks", "export_npz",
-                  None, "export_csv", "export_json", "export_markers", None, "export_dataset"):
+                  None, "export_csv", "export_json", "export_markers", None, "export_simulation",
+                  "export_pull", None, "export_dataset"):
             m.addSeparator() if k is None else m.addAction(act[k])
         m = mb.addMenu("&Help")
         m.addAction(act["help"])
@@ -265,7 +289,7 @@ class WindowActions:
         self.colour_combo.setCurrentText(colour)
 
     def show_shortcuts(self) -> ShortcutsDialog:
-        dlg = ShortcutsDialog(self.all, MOUSE_BINDINGS, self.window)
+        dlg = ShortcutsDialog(self.all, MOUSE_BINDINGS + GRIPPER_BINDINGS, self.window)
         dlg.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
         dlg.open()
         return dlg
@@ -283,6 +307,11 @@ class WindowActions:
         for k in _NEEDS_RESULT:
             self.act[k].setEnabled(has_result)
         self.act["export_markers"].setEnabled(s is not None and s.markers is not None)
+        sim = self.simulation
+        self.act["simulate"].setEnabled(has_session and not sim.running)
+        self.act["cancel_simulation"].setEnabled(sim.running)
+        self.act["export_simulation"].setEnabled(sim.run is not None and has_session)
+        self.act["export_pull"].setEnabled(has_session)
         pairs = self.files.pair_list
         self.act["next_pair"].setEnabled(pairs.step(1) is not None)
         self.act["previous_pair"].setEnabled(pairs.step(-1) is not None)

@@ -6,6 +6,8 @@ parts that know only what they are given.
 * :class:`~.task_controller.TaskController`: runs, re-fits, marker detection;
 * :class:`~.file_controller.FileController`: pairs, projects, autosave, recovery;
 * :class:`~.export_controller.ExportController`: exports of a pair or a dataset;
+* :class:`~.simulate_controller.SimulateController`: the fracture simulation
+  (grippers on the before photo, runs, frames, 3D mesh, exports);
 * :class:`~.actions.WindowActions`: menus, toolbar and shortcuts.
 
 None of them imports this module; they talk to the user through
@@ -23,9 +25,11 @@ from PySide6.QtGui import QAction, QCloseEvent, QCursor
 from PySide6.QtWidgets import (
     QApplication,
     QDockWidget,
+    QFrame,
     QLabel,
     QMainWindow,
     QMenu,
+    QScrollArea,
     QStackedWidget,
     QWidget,
 )
@@ -44,6 +48,8 @@ from .pair_browser import PairBrowser
 from .panels import LayerPanel, OverlayPanel, RunPanel
 from .presenter import SessionPresenter
 from .prompts import DialogPrompts
+from .simulate_controller import SimulateController
+from .simulate_panel import SimulatePanel
 from .start_page import StartPage
 from .status_line import StatusLine
 from .task_controller import TaskController
@@ -51,6 +57,7 @@ from .tools import EditTools
 from .views.error_view import ErrorView
 from .views.overlay_view import OverlayView
 from .views.photo_view import PhotoView
+from .views.simulation_view import SimulationView
 from .views.tables import MarkerTableView, MatchTableView, TablePane
 from .workers import Task
 
@@ -88,6 +95,8 @@ class MainWindow(QMainWindow):
         self.layer_panel = LayerPanel()
         self.overlay_panel = OverlayPanel()
         self.run_panel = RunPanel()
+        self.simulate_panel = SimulatePanel()
+        self.simulation_view = SimulationView()
         self.match_table = MatchTableView(self.model)
         self.marker_table = MarkerTableView(self.model)
         self.match_pane = TablePane(self.match_table, "Click a row to select the "
@@ -105,6 +114,7 @@ class MainWindow(QMainWindow):
         self.stack.addWidget(self.views.grid)
         self.setCentralWidget(self.stack)
         self.docks = self._build_docks()
+        self.simulation_dock = self._simulation_dock()
 
         self.presenter = SessionPresenter(
             self.model, self.views, self.layer_panel, self.match_pane.count,
@@ -113,7 +123,7 @@ class MainWindow(QMainWindow):
         self.files = FileController(
             self.model, self.tasks, self.run_panel, self.prompts,
             show_workspace=self._show_workspace, show_start=self._show_start,
-            ui_state=self.views.ui_state, apply_ui_state=self.views.apply_ui_state,
+            ui_state=lambda: self.ui_state(), apply_ui_state=lambda ui: self.apply_ui_state(ui),
             confirm=confirm, autosave_seconds=float(
                 autosave_seconds if autosave_seconds is not None
                 else os.environ.get("WOOLVIEW_AUTOSAVE_SECONDS", AUTOSAVE_SECONDS)),
@@ -125,8 +135,16 @@ class MainWindow(QMainWindow):
         self.exports = ExportController(self.model, self.tasks, self.run_panel, self.prompts,
                                         self.files.places, self.files.may_write,
                                         self._show_workspace, self)
+        self.simulation = SimulateController(
+            self.model, self.tools, self.tasks, self.simulate_panel, self.simulation_view,
+            self.views.before, self.prompts, self.files.places, self.files.may_write,
+            self._show_simulation, self)
         self.window_actions = WindowActions(self, self.model, self.tools, self.views, self.files,
-                                            self.tasks, self.exports, self.docks.values())
+                                            self.tasks, self.exports,
+                                            [*self.docks.values(), self.simulation_dock],
+                                            self.simulation)
+        self.simulate_panel.place_button.setDefaultAction(self.act["mode_grippers"])
+        self.simulate_panel.place_button.setText("Place grippers (G)")
         self._connect()
         app = QApplication.instance()
         if app is not None:
@@ -149,11 +167,40 @@ class MainWindow(QMainWindow):
             ("matches", "Correspondences", self.match_pane),
             ("markers", "Markers", self.marker_pane))}
         self.tabifyDockWidget(docks["matches"], docks["markers"])
+        scroll = QScrollArea()  # a short screen scrolls the panel rather than grow the window
+        scroll.setWidget(self.simulate_panel)
+        scroll.setWidgetResizable(True)
+        scroll.setFrameShape(QFrame.Shape.NoFrame)
+        docks["simulate"] = self._dock("simulate", "Simulate", scroll)
+        self.tabifyDockWidget(docks["markers"], docks["simulate"])
         docks["matches"].raise_()
         self.resizeDocks([docks["run"]], [DOCK_WIDTH], Qt.Orientation.Horizontal)
         self.resizeDocks([docks["run"], docks["layers"], docks["matches"]], [150, 262, 600],
                          Qt.Orientation.Vertical)
         return docks
+
+    def _simulation_dock(self) -> QDockWidget:
+        """The simulation's frames and 3D mesh, under the views (hidden until a run)."""
+        self.setCorner(Qt.Corner.BottomRightCorner, Qt.DockWidgetArea.RightDockWidgetArea)
+        dock = QDockWidget("Simulation", self)
+        dock.setObjectName("dock_simulation")
+        dock.setWidget(self.simulation_view)
+        dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable
+                         | QDockWidget.DockWidgetFeature.DockWidgetFloatable
+                         | QDockWidget.DockWidgetFeature.DockWidgetClosable)
+        self.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, dock)
+        dock.hide()
+        return dock
+
+    def _show_simulation(self, on: bool) -> None:
+        d = self.simulation_dock
+        if not on:
+            d.hide()
+        elif not d.isVisible() and self.stack.currentWidget() is self.views.grid:
+            d.show()
+            self.resizeDocks([d], [max(220, round(0.42 * self.height()))],
+                             Qt.Orientation.Vertical)
+            QTimer.singleShot(0, self.simulation_view.even_split)
 
     def _connect(self) -> None:
         m, acts = self.model, self.window_actions
@@ -202,6 +249,7 @@ class MainWindow(QMainWindow):
         self.stack.setCurrentWidget(self.start_page)
         for d in self.docks.values():
             d.hide()
+        self.simulation_dock.hide()
         self.window_actions.update()
 
     def _pairs_changed(self) -> None:
@@ -359,10 +407,13 @@ class MainWindow(QMainWindow):
         self.views.centre_on_match(i)
 
     def ui_state(self) -> dict[str, Any]:
-        return self.views.ui_state()
+        """What a project keeps of the window: layers, overlay, and ``simulate`` (the
+        grippers and the simulation settings)."""
+        return {**self.views.ui_state(), **self.simulation.ui_state()}
 
-    def apply_ui_state(self, ui: dict[str, Any]) -> None:
-        self.views.apply_ui_state(ui)
+    def apply_ui_state(self, ui: dict[str, Any]) -> list[str]:
+        """The inverse of :meth:`ui_state`; returns what was damaged and dropped."""
+        return self.views.apply_ui_state(ui) + self.simulation.apply_ui_state(ui)
 
     # ------------------------------------------------------------------ closing
 
@@ -371,6 +422,7 @@ class MainWindow(QMainWindow):
             event.ignore()
             return
         self.files.end_session()
+        self.simulation.shutdown()
         self.tasks.shutdown(20000)
         self.model.shutdown()
         self.files.autosave_timer.stop()

@@ -8,7 +8,9 @@ Modes decide what a left-drag does; panning never moves data:
   from anywhere else pans;
 * *add correspondence* (A): click the before photo, then the after photo;
 * *add marker* (M): click either photo;
-* *pair markers* (P): click a before marker, then an after marker.
+* *pair markers* (P): click a before marker, then an after marker;
+* *place grippers* (G): the grippers of a simulated pull on the before photo,
+  handled by the mode's handler (:class:`~.gripper_tool.GripperTool`).
 
 In every mode middle-drag and Space + left-drag pan, the wheel and right-drag
 zoom, and a right click selects and opens the context menu. A press is a
@@ -20,6 +22,7 @@ the help (the keys are the actions', :mod:`.actions`).
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 from PySide6.QtCore import QObject, Qt, Signal
@@ -30,13 +33,15 @@ from .gestures import Gesture, Pointer, beyond_threshold
 from .model import Selection, SessionModel
 from .style import LAYER_TITLES
 
-MODES = ("navigate", "move", "add_match", "add_marker", "pair_markers")
+MODES = ("navigate", "move", "add_match", "add_marker", "pair_markers", "grippers")
 MODE_TITLES = {
     "navigate": "Navigate: click selects, drag pans",
     "move": "Move points: drag a point to move it; drag elsewhere pans",
     "add_match": "Add correspondence: click the before photo, then the after photo",
     "add_marker": "Add marker: click either photo",
     "pair_markers": "Pair markers: click a before marker, then an after marker",
+    "grippers": "Place grippers: click the before photo to add one, drag from one to aim "
+                "its pull, Shift+drag moves it, Del deletes",
 }
 SIDE_OF_VIEW = {"before": "before", "after": "after"}
 MOUSE_BINDINGS: tuple[tuple[str, str], ...] = (
@@ -53,6 +58,29 @@ MOUSE_BINDINGS: tuple[tuple[str, str], ...] = (
     ("Hover a point", "Its layer, origin, residual and score in the status bar"),
 )
 """What the mouse does, for the help dialog."""
+
+
+class ModeHandler(Protocol):
+    """What handles the gestures of a mode of its own (the Place grippers mode)."""
+
+    def activate(self, on: bool) -> None:
+        """The mode was entered (True) or left."""
+
+    def press(self, pointer: Pointer) -> Gesture | None:
+        """The gesture of a left press (None: the mode's default gesture)."""
+
+    def hover(self, view: str, x: float, y: float, tol: float) -> None: ...
+
+    def leave(self, view: str) -> None: ...
+
+    def cursor(self, view: str) -> Qt.CursorShape | None:
+        """The pointer's shape over ``view`` (None: the default)."""
+
+    def delete(self) -> bool:
+        """Del was pressed; True if the mode took it."""
+
+    def escape(self) -> bool:
+        """Esc was pressed; True if the mode took it (else the mode is left)."""
 
 
 def _nearest(xy: np.ndarray, x: float, y: float, tol: float,
@@ -90,15 +118,32 @@ class EditTools(QObject):
         self.hovered = Selection()
         self._drag: dict | None = None
         self._hover_key: tuple | None = None
+        self.handlers: dict[str, ModeHandler] = {}
+        """Modes whose gestures a handler of their own takes (:meth:`add_mode_handler`)."""
+
+    def add_mode_handler(self, mode: str, handler: ModeHandler) -> None:
+        """Let ``handler`` take the gestures, hover, Del and Esc while ``mode`` is on."""
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}")
+        self.handlers[mode] = handler
+
+    @property
+    def handler(self) -> ModeHandler | None:
+        """The current mode's handler, if it has one."""
+        return self.handlers.get(self.mode)
 
     # --- mode
 
     def set_mode(self, mode: str) -> None:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}")
+        if self.handler is not None and mode != self.mode:
+            self.handler.activate(False)
         self.mode = mode
         self.set_pending(None)
         self._set_hovered(Selection())
+        if self.handler is not None:
+            self.handler.activate(True)
         self.modeChanged.emit(mode)
         self.message.emit(MODE_TITLES[mode])
 
@@ -107,6 +152,8 @@ class EditTools(QObject):
         self.pendingChanged.emit(xy)
 
     def escape(self) -> None:
+        if self.handler is not None and self.handler.escape():
+            return
         if self.pending is not None:
             self.set_pending(None)
         elif self.mode != "navigate":
@@ -154,6 +201,10 @@ class EditTools(QObject):
         """The gesture of a left press on ``pointer.view`` (None without a session)."""
         if self.model.session is None:
             return None
+        if self.handler is not None:
+            gesture = self.handler.press(pointer)
+            if gesture is not None:
+                return gesture
         return self._gesture(pointer)
 
     def _gesture(self, press: Pointer) -> Gesture:
@@ -293,6 +344,9 @@ class EditTools(QObject):
 
     def hover(self, view: str, x: float, y: float, tol: float) -> None:
         """Describe the point under the pointer; ring it where a click or a drag acts on it."""
+        if self.handler is not None:
+            self.handler.hover(view, x, y, tol)
+            return
         hit = self.pick(view, x, y, tol)
         acts = (self.mode in ("navigate", "move")
                 or (self.mode == "pair_markers" and hit.kind == "marker"))
@@ -305,6 +359,8 @@ class EditTools(QObject):
 
     def leave(self, view: str) -> None:
         """The pointer left a photo: no point is ringed any more."""
+        if self.handler is not None:
+            self.handler.leave(view)
         self._set_hovered(Selection())
         self._hover_key = None
 
@@ -318,6 +374,9 @@ class EditTools(QObject):
         cross where a click adds, a pointing hand over a marker to pair."""
         if view not in SIDE_OF_VIEW or self.model.session is None:
             return Qt.CursorShape.ArrowCursor
+        shape = self.handler.cursor(view) if self.handler is not None else None
+        if shape is not None:
+            return shape
         if self._drag is not None:
             return Qt.CursorShape.ClosedHandCursor
         if self.mode == "move" and not self.hovered.empty:
@@ -372,6 +431,8 @@ class EditTools(QObject):
     # --- edits of the selection
 
     def delete_selection(self) -> None:
+        if self.handler is not None and self.handler.delete():
+            return
         sel = self.model.selection
         if sel.empty:
             self.message.emit("Nothing selected")
