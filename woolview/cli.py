@@ -396,7 +396,6 @@ def fit_material_(
         missing = sorted({str(p) for p in models.values() if not p.is_file()})
         if missing:
             raise WoolviewError(f"held-out dense model(s) not found: {', '.join(missing)}")
-    t0 = time.perf_counter()
     case_paths = []
     with _StageProgress(enabled=not quiet) as bar:
         for dp in chosen:
@@ -405,13 +404,15 @@ def fit_material_(
                 pair = dp.load()
                 pcfg = (cfg.with_overrides({"dense.model_path": str(models[dp.fleece])})
                         if dp.fleece in models and cfg.densify else cfg)
+                t_reg = time.perf_counter()
                 r = register_pair(pair, pcfg, progress=bar)
                 c = r.correspondences
                 reg = RegistrationArrays(r.removed, r.before_mask, r.after_mask, c.before_xy,
                                          c.after_xy)
-                save_case(prepare_case(dp.name, pair.before, reg, settings), path)
+                case = prepare_case(dp.name, pair.before, reg, settings)
+                case.info["registration_seconds"] = round(time.perf_counter() - t_reg, 2)
+                save_case(case, path)
             case_paths.append(path)
-    t_cases = time.perf_counter() - t0
     if state.exists() and not quiet:
         console.print(f"resuming the fit in {escape(str(work))} (--restart to start again)",
                       highlight=False)
@@ -480,7 +481,9 @@ def fit_material_(
             k: result.start.get(k) for k in ("loss", "corr", "pixel", "corr_rmse_px",
                                              "pixel_error")},
         "best_per_generation": [g.get("best_loss") for g in result.generations],
-        "seconds": {"registrations": round(t_cases, 1), "fit_wall": round(t_fit, 1),
+        "seconds": {"registrations": round(sum(load_case(p).info.get("registration_seconds", 0.0)
+                                               for p in case_paths), 1),
+                    "fit_wall": round(float(result.state.get("wall_seconds", t_fit)), 1),
                     "tasks": len(seconds), "task_mean": round(sum(seconds) / max(len(seconds), 1), 2),
                     "task_total": round(sum(seconds), 1)},
         "cma": result.state.get("cma"),
@@ -490,7 +493,8 @@ def fit_material_(
         f"best loss {result.loss:.4f} (start {card['start']['loss'] if card['start'] else float('nan'):.4f})"
         f" at generation {result.best['generation']} candidate {result.best['index']}: "
         + "  ".join(f"{k}={v:.4g}" for k, v in result.best["params"].items()))
-    out_console.print(f"{card['seconds']['tasks']} simulations, fit {t_fit:.1f} s on {where}")
+    out_console.print(f"{card['seconds']['tasks']} simulations, fit {card['seconds']['fit_wall']:.1f} s "
+                      f"(this run {t_fit:.1f} s) on {where}")
     if best_frames > 0:
         from .physics import run_simulation
 

@@ -21,7 +21,7 @@ from ..io.dataset import DatasetPair
 from ..markers.match import MarkerCorrespondences
 from ..markers.truth import load_marker_truth
 from ..segment import edge_distance
-from .markers_error import MarkerErrors, marker_errors, summarise
+from .markers_error import EDGE_BAND_PX, MarkerErrors, marker_errors, summarise
 from .methods import MaskCache, run_method, validate_spec
 
 
@@ -148,7 +148,8 @@ def method_task(job: MethodJob) -> PairRun:
         n_matches=len(mt) if mt is not None else None,
         n_putative=out.putative,
         n_edge_matches=None if edge is None else int(edge.sum()),
-        markers=marker_errors(out.map_x, out.map_y, out.removed, job.truth),
+        markers=marker_errors(out.map_x, out.map_y, out.removed, job.truth,
+                              after_mask=out.after_mask),
         matches_before_xy=None if mt is None else mt.before_xy,
         matches_after_xy=None if mt is None else mt.after_xy,
         matches_origin=None if mt is None else mt.origin,
@@ -266,6 +267,8 @@ CSV_FIELDS = [
     "median_px", "p90_px", "moved_n", "moved_mean_px", "moved_median_px", "moved_p90_px",
     "mean_mm", "median_mm", "p90_mm", "moved_mean_mm", "moved_median_mm", "moved_p90_mm",
     "undefined", "removed_markers", "removed_precision", "removed_recall",
+    "edge_n", "edge_mean_px", "edge_median_px", "edge_p90_px", "edge_moved_n",
+    "edge_moved_mean_px", "edge_moved_median_px", "edge_moved_p90_px",
 ]
 
 
@@ -315,6 +318,23 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
             f"{_num(s['median_matches'])} | {_num(s['median_edge_matches'])} | "
             f"{s['median_seconds']:.2f} |"
         )
+    lines += [
+        "",
+        f"### Markers within {EDGE_BAND_PX:.0f} px of the after-fleece edge",
+        "",
+        "| method | edge markers | edge mean px | edge median px | edge p90 px | edge moved "
+        "| edge moved mean px | edge moved median px | edge moved p90 px | elsewhere median px "
+        "| elsewhere p90 px |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for m in evaluation.methods:
+        s = evaluation.pooled(m)
+        far = _elsewhere(evaluation, m)
+        lines.append(
+            f"| {m} | {s['edge_n']} | {s['edge_mean_px']:.1f} | {s['edge_median_px']:.1f} | "
+            f"{s['edge_p90_px']:.1f} | {s['edge_moved_n']} | {s['edge_moved_mean_px']:.1f} | "
+            f"{s['edge_moved_median_px']:.1f} | {s['edge_moved_p90_px']:.1f} | "
+            f"{far['median']:.1f} | {far['p90']:.1f} |")
     failures = [r for r in evaluation.runs if not r.ok]
     if failures:
         lines += ["", "Failures:", ""]
@@ -327,9 +347,21 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
         "fleece), left out of every figure. Pinning and unpinning the markers shifts the wool against the "
         "unmarked photos by ~5 px (median): that is the noise floor. Removed P / R: precision / recall of the removed mask at the markers "
         "seen before and not after. Matches: median kept correspondences per pair; edge "
-        "matches: those within 50 px of the after-fleece edge.",
+        "matches: those within 50 px of the after-fleece edge. Edge markers: scored markers "
+        f"whose after position lies within {EDGE_BAND_PX:.0f} px of the after-fleece edge "
+        "(edge moved: of them, those that moved > 20 px); elsewhere: the other scored markers.",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _elsewhere(evaluation: Evaluation, method: str) -> dict[str, float]:
+    """Error statistics of the scored markers farther than the edge band from the edge."""
+    from .metrics import error_stats
+
+    ok = [r.markers for r in evaluation.by_method(method)
+          if r.ok and r.markers is not None and r.markers.edge_distance is not None]
+    far = np.concatenate([e.error[~e.near_edge] for e in ok]) if ok else np.empty(0)
+    return error_stats(far)
 
 
 def fleece_of(pair: str) -> str:
@@ -344,15 +376,16 @@ def per_fleece_markdown(evaluation: Evaluation) -> str:
         "## Per fleece",
         "",
         "| fleece | method | pairs | moved | moved median px | moved mean px | moved p90 px "
-        "| all median px | matches | edge matches |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| all median px | matches | edge matches | edge markers | edge median px "
+        "| edge moved | edge moved median px |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for f in fleeces:
         for m in evaluation.methods:
             ok = [r for r in evaluation.by_method(m)
                   if fleece_of(r.pair) == f and r.ok and r.markers is not None]
             if not ok:
-                lines.append(f"| {f} | {m} | 0 | - | - | - | - | - | - | - |")
+                lines.append(f"| {f} | {m} | 0 | - | - | - | - | - | - | - | - | - | - | - |")
                 continue
             s = summarise([r.markers for r in ok])
             n_m = [r.n_matches for r in ok if r.n_matches is not None]
@@ -361,9 +394,12 @@ def per_fleece_markdown(evaluation: Evaluation) -> str:
                 f"| {f} | {m} | {len(ok)} | {s['moved_n']} | {s['moved_median_px']:.1f} | "
                 f"{s['moved_mean_px']:.1f} | {s['moved_p90_px']:.1f} | {s['median_px']:.1f} | "
                 f"{_num(float(np.median(n_m)) if n_m else np.nan)} | "
-                f"{_num(float(np.median(n_e)) if n_e else np.nan)} |"
+                f"{_num(float(np.median(n_e)) if n_e else np.nan)} | {s['edge_n']} | "
+                f"{s['edge_median_px']:.1f} | {s['edge_moved_n']} | "
+                f"{s['edge_moved_median_px']:.1f} |"
             )
-    lines += ["", "Matches and edge matches: median over the fleece's pairs."]
+    lines += ["", "Matches and edge matches: median over the fleece's pairs. Edge markers: "
+              f"within {EDGE_BAND_PX:.0f} px of the after-fleece edge (moved: > 20 px)."]
     return "\n".join(lines) + "\n"
 
 

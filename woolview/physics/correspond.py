@@ -158,11 +158,17 @@ def region_pull(
 
 
 def infer_pull_as(registration: RegistrationArrays, model: str, *, speed: float,
-                  m_per_px: float) -> PullPath:
+                  m_per_px: float, particles: int | None = None) -> PullPath:
     """The pull of a registration by the named model: ``"region"`` (:func:`region_pull`)
-    or ``"point"`` (:func:`~woolview.physics.pull.infer_pull`)."""
+    or ``"point"`` (:func:`~woolview.physics.pull.infer_pull`).
+
+    With ``particles`` (how many the fleece will be sampled with), no disc of a region
+    pull is smaller than the particle spacing, so that each holds wool."""
     if model == "region":
-        return region_pull(registration, speed=speed, m_per_px=m_per_px)
+        min_r = 8.0
+        if particles:
+            min_r = max(min_r, float(np.sqrt(registration.before_mask.sum() / particles)))
+        return region_pull(registration, speed=speed, m_per_px=m_per_px, min_radius_px=min_r)
     if model == "point":
         return infer_pull(registration, speed=speed, m_per_px=m_per_px)
     raise ConfigError(f"unknown pull model {model!r}; choose region or point")
@@ -316,7 +322,7 @@ def physics_correspondences(
     if not removed.any():
         raise EmptyMaskError("the registration removed no wool: no tear to simulate")
     the_pull = pull or infer_pull_as(reg, pull_model, speed=pull_speed,
-                                     m_per_px=mm_per_px / 1000.0)
+                                     m_per_px=mm_per_px / 1000.0, particles=particles)
     check_cancel(cancel)
     body = build_body(before, reg.before_mask, particles=particles, n_clusters=clusters,
                       mm_per_px=mm_per_px, seed=seed)

@@ -322,7 +322,7 @@ def prepare_case(
     from .correspond import infer_pull_as
 
     the_pull = pull or infer_pull_as(reg, s.pull_model, speed=s.pull_speed,
-                                     m_per_px=s.mm_per_px / 1000.0)
+                                     m_per_px=s.mm_per_px / 1000.0, particles=s.particles)
     dist = ndimage.distance_transform_edt(~removed) if removed.any() else np.full(removed.shape, np.inf)
     h, w = removed.shape
     bx = np.clip(np.round(reg.before_xy[:, 0]).astype(int), 0, w - 1)
@@ -653,8 +653,8 @@ def fit_material(
         Runs one task per candidate and case (default: this process, one at a time).
     device : {"cpu", "cuda", "cuda:N"}
         Where each simulation runs. With ``cuda`` and an executor that is not in
-        this process, each task asks for the worker resource ``GPU=1`` (one
-        candidate per GPU).
+        this process and offers GPUs, each task asks for the worker resource
+        ``GPU=1`` (one candidate per GPU).
     progress : callable(stage, fraction), optional
         ``("fit", fraction of all tasks done)``.
     on_candidate : callable(record), optional
@@ -701,14 +701,22 @@ def fit_material(
         state["generations_asked"] = s.generations
 
     solver = s.fit_solver().model_dump(mode="json")
-    resources = {"GPU": 1} if device.startswith("cuda") and not executor.in_process else None
+    # one candidate per GPU: on a cluster whose workers offer GPUs, each task takes one
+    gpu = {"GPU": 1}
+    resources = gpu if (device.startswith("cuda") and not executor.in_process
+                        and executor.offers(gpu)) else None
     n_cases = len(names)
     total = (int(s.evaluate_start) + s.generations * s.popsize) * n_cases
     done = [sum(len(c["cases"]) for g in state["generations"][:s.generations]
                 for c in g["candidates"])
             + (len(state["start"]["cases"]) if state.get("start") else 0)]
 
+    t_run = time.perf_counter()
+    wall_before = float(state.get("wall_seconds", 0.0))
+
     def save() -> None:
+        # wall time over every run of this fit (a resumed fit adds its own)
+        state["wall_seconds"] = round(wall_before + time.perf_counter() - t_run, 3)
         if state_file is not None:
             atomic_write_json(state_file, state)
 
@@ -833,10 +841,14 @@ def plot_history(result: FitResult, path: str | Path) -> Path:
                 label="candidates")
     failed = [r for r in recs if not r["ok"]]
     if failed:
-        ax0.scatter([r["generation"] for r in failed], [0.0] * len(failed), marker="x", c="r",
-                    s=20, label=f"failed ({len(failed)})")
+        low = min([r["loss"] for r in ok], default=1.0)
+        ax0.scatter([r["generation"] for r in failed], [low] * len(failed), marker="x", c="r",
+                    s=20, label=f"failed ({len(failed)}, not to scale)")
     running = np.minimum.accumulate([b["loss"] for b in best_by_gen])
     ax0.plot(gens, running, "k-o", ms=4, label="best so far")
+    losses = [r["loss"] for r in ok]
+    if losses and min(losses) > 0 and max(losses) / min(losses) > 20:
+        ax0.set_yscale("log")
     ax0.set_xlabel("generation (0: start material)")
     ax0.set_ylabel("loss = E_corr/ref + E_pixel/ref  (rest state: 2)")
     ax0.set_title("Material fit: loss per candidate")
