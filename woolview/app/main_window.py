@@ -144,7 +144,6 @@ class MainWindow(QMainWindow):
                                             [*self.docks.values(), self.simulation_dock],
                                             self.simulation)
         self.simulate_panel.place_button.setDefaultAction(self.act["mode_grippers"])
-        self.simulate_panel.place_button.setText("Place grippers (G)")
         self._connect()
         app = QApplication.instance()
         if app is not None:
@@ -171,6 +170,7 @@ class MainWindow(QMainWindow):
         scroll.setWidget(self.simulate_panel)
         scroll.setWidgetResizable(True)
         scroll.setFrameShape(QFrame.Shape.NoFrame)
+        scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         docks["simulate"] = self._dock("simulate", "Simulate", scroll)
         self.tabifyDockWidget(docks["markers"], docks["simulate"])
         docks["matches"].raise_()

@@ -347,7 +347,7 @@ def particle_picture(positions_px: np.ndarray, damage: np.ndarray,
     colour[:, :3] = damage_colours(d)
     # intact wool lets the photo show through; torn wool stands out
     colour[:, 3] = (INTACT_ALPHA + (255 - INTACT_ALPHA) * np.clip(d, 0.0, 1.0)).astype(np.uint8)
-    side = max(1, int(math.ceil(spacing_px * s)) + 1)  # +1: no holes between jittered particles
+    side = max(1, int(math.ceil(1.3 * spacing_px * s)))  # no holes between jittered particles
     ix = np.floor((p[:, 0] - x0) * s - side / 2).astype(np.int64)
     iy = np.floor((p[:, 1] - y0) * s - side / 2).astype(np.int64)
     for oy in range(side):

@@ -14,6 +14,7 @@ from PySide6.QtWidgets import (
     QLabel,
     QProgressBar,
     QPushButton,
+    QSizePolicy,
     QSpinBox,
     QToolButton,
     QVBoxLayout,
@@ -75,8 +76,9 @@ class SimulatePanel(QWidget):
         self.source.setToolTip("Where the grippers of the simulated pull come from")
         self.source.activated.connect(lambda i: self.sourceChosen.emit(self.source.itemData(i)))
         self.place_button = QToolButton()
-        self.place_button.setText("Place grippers (G)")
+        self.place_button.setText("Place grippers")
         self.place_button.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonTextOnly)
+        self.place_button.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Fixed)
         self.take_over = QPushButton("Edit as grippers")
         self.take_over.setToolTip("Copy the inferred pull into your grippers, to move, aim or "
                                   "add to (undoable)")
@@ -97,10 +99,10 @@ class SimulatePanel(QWidget):
         self.speed.setToolTip("Pull speed of the selected gripper, and of new ones (the rig's "
                               "actuators: about 0.1 m/s); the arrow's length is the distance")
         self.speed.valueChanged.connect(self.speedEdited)
-        self.import_button = QPushButton("Import…")
+        self.import_button = QPushButton("Import")
         self.import_button.setToolTip("Read a pull JSON file (woolview simulate --pull) as "
                                       "your grippers")
-        self.export_pull_button = QPushButton("Export…")
+        self.export_pull_button = QPushButton("Export")
         self.export_pull_button.setToolTip("Write the pull shown as a JSON file that "
                                            "woolview simulate --pull reads")
         self.clear_button = QPushButton("Clear")
@@ -161,14 +163,26 @@ class SimulatePanel(QWidget):
         self.export_results.setEnabled(False)
         self.export_results.clicked.connect(self.exportResultsRequested)
 
+        for box in (self.material, self.device, self.source):
+            box.setSizeAdjustPolicy(QComboBox.SizeAdjustPolicy.AdjustToMinimumContentsLengthWithIcon)
+            box.setMinimumContentsLength(4)
+        for w in (self.material, self.device, self.particles, self.frames, self.radius,
+                  self.speed):
+            w.setMinimumWidth(64)  # a 300 px dock: the boxes share the width, none is cut
+        for b in (self.import_button, self.export_pull_button, self.clear_button,
+                  self.take_over, self.place_button):
+            b.setMinimumWidth(60)
         grid = QGridLayout()
         grid.setContentsMargins(0, 0, 0, 0)
         grid.setHorizontalSpacing(6)
         grid.setVerticalSpacing(3)
         grid.addWidget(_label("Pull", self.source), 0, 0)
         grid.addWidget(self.source, 0, 1, 1, 3)
-        grid.addWidget(self.place_button, 1, 1, 1, 2)
-        grid.addWidget(self.take_over, 1, 3)
+        pull_buttons = QHBoxLayout()
+        pull_buttons.setSpacing(4)
+        pull_buttons.addWidget(self.place_button, 1)
+        pull_buttons.addWidget(self.take_over, 1)
+        grid.addLayout(pull_buttons, 1, 0, 1, 4)
         grid.addWidget(_label("Radius", self.radius), 2, 0)
         grid.addWidget(self.radius, 2, 1)
         grid.addWidget(_label("Speed", self.speed), 2, 2)
@@ -176,8 +190,8 @@ class SimulatePanel(QWidget):
         buttons = QHBoxLayout()
         buttons.setSpacing(4)
         for b in (self.import_button, self.export_pull_button, self.clear_button):
-            buttons.addWidget(b)
-        grid.addLayout(buttons, 3, 1, 1, 3)
+            buttons.addWidget(b, 1)
+        grid.addLayout(buttons, 3, 0, 1, 4)
         grid.addWidget(self.gripper_info, 4, 0, 1, 4)
         grid.addWidget(_label("Particles", self.particles), 5, 0)
         grid.addWidget(self.particles, 5, 1)

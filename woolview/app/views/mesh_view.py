@@ -299,6 +299,7 @@ class MeshView(QWidget):
             if not self._camera_set:
                 p.view_vector((0.0, -1.0, 1.3), viewup=(0, 0, 1))
                 p.reset_camera()
+                p.camera.zoom(1.4)
                 self._camera_set = True
             if self.backend == "offscreen":
                 img = p.screenshot(return_img=True)
