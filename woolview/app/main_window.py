@@ -144,6 +144,8 @@ class MainWindow(QMainWindow):
                                             [*self.docks.values(), self.simulation_dock],
                                             self.simulation)
         self.simulate_panel.place_button.setDefaultAction(self.act["mode_grippers"])
+        self.docks["simulate"].visibilityChanged.connect(
+            lambda shown: shown and self.simulation.probe_devices())
         self._connect()
         app = QApplication.instance()
         if app is not None:

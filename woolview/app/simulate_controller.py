@@ -144,6 +144,8 @@ class SimulateController(QObject):
         self.run: SimulationRun | None = None
         self.task: Task | None = None
         self._relay: _Relay | None = None
+        """The relay of the run whose progress and frames are shown (None: none is)."""
+        self._task_relay: _Relay | None = None
         self._frames_wanted = 0
         self._devices_probed = False
         self._pending_device: str | None = None
@@ -181,7 +183,6 @@ class SimulateController(QObject):
         p.takeOverRequested.connect(self.take_over_inferred)
         p.exportResultsRequested.connect(lambda: self.export_results())
         p.damageLayerToggled.connect(lambda _on: self._update_damage())
-        p.shown.connect(self._probe_devices)
         self.viewer.frameChanged.connect(lambda _k: self._update_damage())
 
     # ------------------------------------------------------------------ state
@@ -464,7 +465,9 @@ class SimulateController(QObject):
         name = self.material_path.name if self.material_path else ""
         self.panel.set_material(self.material_key, name)
 
-    def _probe_devices(self) -> None:
+    def probe_devices(self) -> None:
+        """List the CUDA devices Warp finds beside the CPU (once, in the background; when
+        the panel is first looked at, so that a window that never simulates starts no Warp)."""
         if self._devices_probed:
             return
         self._devices_probed = True
@@ -515,7 +518,7 @@ class SimulateController(QObject):
             self.prompts.show_error("Cannot simulate", str(exc))
             return None
         relay = _Relay(self)
-        self._relay = relay
+        self._relay = self._task_relay = relay
         self._frames_wanted = inputs.settings.frames
         relay.progress.connect(lambda stage, f: self._on_progress(relay, stage, f))
         relay.scene.connect(lambda scene: self._on_scene(relay, scene))
@@ -590,6 +593,9 @@ class SimulateController(QObject):
             return
         self.task = None
         self._relay = None
+        if self._task_relay is not None:  # its worker is done: nothing emits on it any more
+            self._task_relay.deleteLater()
+            self._task_relay = None
         self.panel.set_running(False)
         if outcome != "finished":
             self.viewer.restore(self.run, self._before())
@@ -651,6 +657,8 @@ class SimulateController(QObject):
                                     "device": self.panel.device.currentText() or "cpu"}
         if self.material_key == MATERIAL_FILE and self.material_path is not None:
             settings["material"] = str(self.material_path)
+        elif self.material_key == MATERIAL_SHIPPED:
+            settings["material"] = MATERIAL_SHIPPED
         return {"simulate": simulate_ui(self.pull.grippers, self.source, settings,
                                         m_per_px=self.m_per_px)}
 
@@ -676,7 +684,10 @@ class SimulateController(QObject):
             self._pending_device = clean["device"]
             if self.panel.device.findText(clean["device"]) >= 0:
                 self.panel.device.setCurrentText(clean["device"])
-        if "material" in clean and not self.set_material_file(Path(clean["material"]), quiet=True):
+        if clean.get("material") == MATERIAL_SHIPPED:
+            self._material_chosen(MATERIAL_SHIPPED)
+        elif "material" in clean and not self.set_material_file(Path(clean["material"]),
+                                                                 quiet=True):
             problems.append(f"ui.simulate.material: {clean['material']} is missing or not valid "
                             "parameters; the defaults are used")
         self.set_source(clean.get("pull_source", "user" if specs else "inferred"))

@@ -4,7 +4,6 @@ the simulation settings, Simulate / Cancel with progress, and the exports."""
 from __future__ import annotations
 
 from PySide6.QtCore import Qt, Signal
-from PySide6.QtGui import QShowEvent
 from PySide6.QtWidgets import (
     QCheckBox,
     QComboBox,
@@ -62,8 +61,6 @@ class SimulatePanel(QWidget):
     """Turn the inferred pull into grippers to edit."""
     exportResultsRequested = Signal()
     damageLayerToggled = Signal(bool)
-    shown = Signal()
-    """The panel was shown (the first time: the controller looks for CUDA devices)."""
 
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
@@ -274,7 +271,3 @@ class SimulatePanel(QWidget):
     def set_progress(self, fraction: float, text: str) -> None:
         self.progress.setValue(int(round(1000 * max(0.0, min(1.0, fraction)))))
         self.stage.setText(text)
-
-    def showEvent(self, ev: QShowEvent) -> None:  # noqa: N802
-        super().showEvent(ev)
-        self.shown.emit()
