@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._kernels import window_distances as _window_distances
 from .descriptors import DescriptorField, describe
 
-__all__ = ["search_candidates", "window_offsets"]
+__all__ = ["search_candidates", "window_distances", "window_offsets"]
 
 _CHUNK = 60000
 """Window positions described at once (bounds the temporary memory)."""
@@ -25,6 +26,20 @@ def window_offsets(radius: int, step: int) -> np.ndarray:
     a = np.arange(-r, r + 1, int(step))
     oy, ox = np.meshgrid(a, a, indexing="ij")
     return np.column_stack([ox.ravel(), oy.ravel()]).astype(np.int64)
+
+
+def window_distances(field: DescriptorField, desc: np.ndarray, centres: np.ndarray,
+                     window: np.ndarray, allowed: np.ndarray) -> np.ndarray:
+    """``||f1 - f2||`` of ``desc`` (B, 128) against the descriptors at ``centres``
+    (B, 2) int plus each ``window`` offset (P, 2): (B, P), ``inf`` off ``allowed`` or
+    on a patch without gradient. The compiled loop of :mod:`woolview.dense._kernels`:
+    the distances :func:`_distances` gives, without its (B, P, 128) temporaries."""
+    return _window_distances(
+        np.ascontiguousarray(field.channels, np.float32),
+        np.ascontiguousarray(field.offsets, np.int64),
+        np.ascontiguousarray(field.cell_weight, np.float32),
+        np.ascontiguousarray(desc, np.float32), np.ascontiguousarray(centres, np.int64),
+        np.ascontiguousarray(window, np.int64), np.ascontiguousarray(allowed, np.bool_))
 
 
 def _distances(field: DescriptorField, desc: np.ndarray, pos: np.ndarray,
@@ -94,9 +109,8 @@ def search_candidates(
     off = window_offsets(radius, step)
     n = int(np.sqrt(len(off)))
     c = np.rint(np.asarray(centres, np.float64)).astype(np.int64)
-    pos = c[:, None, :] + off[None]
     allowed = np.asarray(allowed, bool)
-    dist = _distances(field, desc, pos, _valid(pos, allowed))
+    dist = window_distances(field, desc, c, off, allowed)
     # local minima of the window map (3 x 3), so candidates are distinct positions
     grid = dist.reshape(b, n, n)
     pad = np.pad(grid, ((0, 0), (1, 1), (1, 1)), constant_values=np.inf)
@@ -114,17 +128,15 @@ def search_candidates(
     order = np.argsort(e, axis=1, kind="stable")
     idx = np.take_along_axis(idx, order, 1)
     e = np.take_along_axis(e, order, 1)
-    xy = np.take_along_axis(pos, idx[..., None], 1)
+    xy = c[:, None, :] + off[idx]
     if refine and step > 1:
         fine = window_offsets(step - 1, 1)
-        fpos = xy[:, :, None, :] + fine[None, None]
-        fb = fpos.reshape(b, -1, 2)
-        fd = _distances(field, desc, fb, _valid(fb, allowed))
-        fd = fd.reshape(b, kk, len(fine))
+        fd = window_distances(field, np.repeat(desc, kk, axis=0), xy.reshape(-1, 2), fine,
+                              allowed).reshape(b, kk, len(fine))
         j = np.argmin(fd, axis=2)
         fe = np.take_along_axis(fd, j[..., None], 2)[..., 0]
         better = np.isfinite(e) & (fe < e)
-        xy = np.where(better[..., None], np.take_along_axis(fpos, j[..., None, None], 2)[:, :, 0], xy)
+        xy = np.where(better[..., None], xy + fine[j], xy)
         e = np.where(better, fe, e)
     if kk < keep:
         xy = np.concatenate([xy, np.zeros((b, keep - kk, 2), np.int64)], 1)
