@@ -14,6 +14,10 @@ MM_PER_PX = 0.54
 MOVED_PX = 20.0
 """Markers whose true displacement exceeds this are "moved"."""
 
+FAR_MOVED_PX = 150.0
+"""Markers whose true displacement exceeds this moved "far" (wool that slid or turned far:
+the long tail of the error)."""
+
 EDGE_BAND_PX = 50.0
 """Markers whose after position lies within this of the after-fleece edge are in the
 "edge band", where the wool stretched and the skirting line is decided."""
@@ -52,6 +56,11 @@ class MarkerErrors:
     @property
     def moved(self) -> np.ndarray:
         return self.displacement > MOVED_PX
+
+    @property
+    def far_moved(self) -> np.ndarray:
+        """Markers whose true displacement exceeds :data:`FAR_MOVED_PX`."""
+        return self.displacement > FAR_MOVED_PX
 
     @property
     def near_edge(self) -> np.ndarray:
@@ -106,9 +115,15 @@ def marker_errors(map_x: np.ndarray, map_y: np.ndarray, removed: np.ndarray, gt,
 
 
 def summarise(errors: list[MarkerErrors]) -> dict[str, float]:
-    """Pooled statistics over the markers of several pairs, px and mm."""
+    """Pooled statistics over the markers of several pairs, px and mm.
+
+    Keys ``n``, ``mean_px``, ``median_px``, ``p90_px`` (and ``_mm``) for all scored
+    markers, the same with ``moved_`` (displacement > :data:`MOVED_PX`), ``far_``
+    (> :data:`FAR_MOVED_PX`), ``edge_`` and ``edge_moved_`` (after position within
+    :data:`EDGE_BAND_PX` of the after-fleece edge) in front."""
     err = np.concatenate([e.error for e in errors]) if errors else np.empty(0)
     moved = np.concatenate([e.error[e.moved] for e in errors]) if errors else np.empty(0)
+    far = np.concatenate([e.error[e.far_moved] for e in errors]) if errors else np.empty(0)
     rp = np.concatenate([e.removed_predicted for e in errors]) if errors else np.empty(0, bool)
     rt = np.concatenate([e.removed_truth for e in errors]) if errors else np.empty(0, bool)
     edge_sel = [e for e in errors if e.edge_distance is not None]
@@ -116,7 +131,7 @@ def summarise(errors: list[MarkerErrors]) -> dict[str, float]:
     edge_moved = (np.concatenate([e.error[e.near_edge & e.moved] for e in edge_sel])
                   if edge_sel else np.empty(0))
     out: dict[str, float] = {}
-    for prefix, values in (("", err), ("moved_", moved), ("edge_", edge),
+    for prefix, values in (("", err), ("moved_", moved), ("far_", far), ("edge_", edge),
                            ("edge_moved_", edge_moved)):
         s = error_stats(values)
         out[f"{prefix}n"] = s["n"]

@@ -21,7 +21,14 @@ from ..io.dataset import DatasetPair
 from ..markers.match import MarkerCorrespondences
 from ..markers.truth import load_marker_truth
 from ..segment import edge_distance
-from .markers_error import EDGE_BAND_PX, MarkerErrors, marker_errors, summarise
+from .markers_error import (
+    EDGE_BAND_PX,
+    FAR_MOVED_PX,
+    MOVED_PX,
+    MarkerErrors,
+    marker_errors,
+    summarise,
+)
 from .methods import MaskCache, run_method, validate_spec
 
 
@@ -269,6 +276,7 @@ CSV_FIELDS = [
     "undefined", "removed_markers", "removed_precision", "removed_recall",
     "edge_n", "edge_mean_px", "edge_median_px", "edge_p90_px", "edge_moved_n",
     "edge_moved_mean_px", "edge_moved_median_px", "edge_moved_p90_px",
+    "far_n", "far_mean_px", "far_median_px", "far_p90_px",
 ]
 
 
@@ -302,10 +310,11 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
         f"## {title}",
         "",
         "| method | pairs (failed) | markers | unscored | mean px | median px | p90 px | moved "
-        "| moved mean px | moved median px | moved p90 px | moved median mm | removed P / R "
+        "| moved mean px | moved median px | moved p90 px | moved median mm "
+        f"| moved > {FAR_MOVED_PX:.0f} px | their median px | their p90 px | removed P / R "
         "| matches | edge matches | s/pair |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- "
-        "| --- |",
+        "| --- | --- | --- | --- |",
     ]
     for m in evaluation.methods:
         s = evaluation.pooled(m)
@@ -314,6 +323,7 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
             f"{s['mean_px']:.1f} | "
             f"{s['median_px']:.1f} | {s['p90_px']:.1f} | {s['moved_n']} | {s['moved_mean_px']:.1f} | "
             f"{s['moved_median_px']:.1f} | {s['moved_p90_px']:.1f} | {s['moved_median_mm']:.1f} | "
+            f"{s['far_n']} | {_px(s['far_median_px'])} | {_px(s['far_p90_px'])} | "
             f"{_pct(s['removed_precision'])} / {_pct(s['removed_recall'])} | "
             f"{_num(s['median_matches'])} | {_num(s['median_edge_matches'])} | "
             f"{s['median_seconds']:.2f} |"
@@ -335,6 +345,7 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
             f"{s['edge_p90_px']:.1f} | {s['edge_moved_n']} | {s['edge_moved_mean_px']:.1f} | "
             f"{s['edge_moved_median_px']:.1f} | {s['edge_moved_p90_px']:.1f} | "
             f"{far['median']:.1f} | {far['p90']:.1f} |")
+    lines += ["", *per_pair_markdown(evaluation)]
     failures = [r for r in evaluation.runs if not r.ok]
     if failures:
         lines += ["", "Failures:", ""]
@@ -349,9 +360,60 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
         "seen before and not after. Matches: median kept correspondences per pair; edge "
         "matches: those within 50 px of the after-fleece edge. Edge markers: scored markers "
         f"whose after position lies within {EDGE_BAND_PX:.0f} px of the after-fleece edge "
-        "(edge moved: of them, those that moved > 20 px); elsewhere: the other scored markers.",
+        "(edge moved: of them, those that moved > 20 px); elsewhere: the other scored markers. "
+        f"Moved > {FAR_MOVED_PX:.0f} px: the markers whose wool moved farthest (the tail).",
     ]
     return "\n".join(lines) + "\n"
+
+
+WORSE_PX = 2.0
+"""A pair whose moved median is this much above the reference method's is flagged."""
+
+
+def per_pair_markdown(evaluation: Evaluation) -> list[str]:
+    """Moved median per pair and method, each against the first method (the reference).
+
+    Lines of a markdown table: one row per pair, one column per method, then for each
+    other method its largest per-pair rise of the moved median over the reference
+    and the pairs where it is more than :data:`WORSE_PX` worse.
+    """
+    methods = evaluation.methods
+    pairs = list(dict.fromkeys(r.pair for r in evaluation.runs))
+    if len(pairs) < 2 and len(methods) < 2:
+        return []
+    med: dict[tuple[str, str], float] = {}
+    for r in evaluation.runs:
+        if r.ok and r.markers is not None:
+            med[(r.pair, r.method)] = summarise([r.markers])["moved_median_px"]
+    ref = methods[0]
+    lines = [f"### Moved median per pair (px; change against {ref})", "",
+             "| pair | " + " | ".join(methods) + " |",
+             "| --- |" + " --- |" * len(methods)]
+    for p in pairs:
+        cells = []
+        for m in methods:
+            v = med.get((p, m), float("nan"))
+            d = v - med.get((p, ref), float("nan"))
+            flag = " (!)" if m != ref and d > WORSE_PX else ""
+            cells.append(_px(v) if m == ref or np.isnan(d) else f"{_px(v)} ({d:+.1f}){flag}")
+        lines.append(f"| {p} | " + " | ".join(cells) + " |")
+    for m in methods[1:]:
+        diffs = {p: med.get((p, m), np.nan) - med.get((p, ref), np.nan) for p in pairs}
+        diffs = {p: d for p, d in diffs.items() if not np.isnan(d)}
+        if not diffs:
+            continue
+        worst = max(diffs, key=diffs.get)
+        bad = [p for p, d in diffs.items() if d > WORSE_PX]
+        lines.append("")
+        lines.append(f"{m} against {ref}: largest rise {diffs[worst]:+.1f} px ({worst}); "
+                     f"pairs more than {WORSE_PX:.0f} px worse: {', '.join(bad) if bad else 'none'}.")
+    lines += ["", f"(!): more than {WORSE_PX:.0f} px above {ref} on this pair's moved markers "
+              f"(> {MOVED_PX:.0f} px). Pairs with no moved marker show nan."]
+    return lines
+
+
+def _px(v: float) -> str:
+    return "-" if np.isnan(v) else f"{v:.1f}"
 
 
 def _elsewhere(evaluation: Evaluation, method: str) -> dict[str, float]:
@@ -377,15 +439,16 @@ def per_fleece_markdown(evaluation: Evaluation) -> str:
         "",
         "| fleece | method | pairs | moved | moved median px | moved mean px | moved p90 px "
         "| all median px | matches | edge matches | edge markers | edge median px "
-        "| edge moved | edge moved median px |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        f"| edge moved | edge moved median px | moved > {FAR_MOVED_PX:.0f} px | their median px |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- "
+        "| --- | --- |",
     ]
     for f in fleeces:
         for m in evaluation.methods:
             ok = [r for r in evaluation.by_method(m)
                   if fleece_of(r.pair) == f and r.ok and r.markers is not None]
             if not ok:
-                lines.append(f"| {f} | {m} | 0 | - | - | - | - | - | - | - | - | - | - | - |")
+                lines.append(f"| {f} | {m} | 0 |" + " - |" * 13)
                 continue
             s = summarise([r.markers for r in ok])
             n_m = [r.n_matches for r in ok if r.n_matches is not None]
@@ -396,7 +459,7 @@ def per_fleece_markdown(evaluation: Evaluation) -> str:
                 f"{_num(float(np.median(n_m)) if n_m else np.nan)} | "
                 f"{_num(float(np.median(n_e)) if n_e else np.nan)} | {s['edge_n']} | "
                 f"{s['edge_median_px']:.1f} | {s['edge_moved_n']} | "
-                f"{s['edge_moved_median_px']:.1f} |"
+                f"{s['edge_moved_median_px']:.1f} | {s['far_n']} | {_px(s['far_median_px'])} |"
             )
     lines += ["", "Matches and edge matches: median over the fleece's pairs. Edge markers: "
               f"within {EDGE_BAND_PX:.0f} px of the after-fleece edge (moved: > 20 px)."]
