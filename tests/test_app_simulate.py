@@ -292,7 +292,8 @@ def test_the_inferred_pull_comes_from_the_session_registration(qtbot, window, pa
     w = window
     opened_with_result(qtbot, w)
     sim, s = w.simulation, w.model.session
-    assert sim.source == "inferred"
+    assert sim.source == "inferred" and sim.inferred is None  # only worked out when asked for
+    w.docks["simulate"].raise_()
     qtbot.waitUntil(lambda: sim.inferred is not None, timeout=20000)
     h = s.matches.handles()
     expected = infer_pull(RegistrationArrays(s.result.removed, s.result.before_mask,

@@ -144,8 +144,7 @@ class MainWindow(QMainWindow):
                                             [*self.docks.values(), self.simulation_dock],
                                             self.simulation)
         self.simulate_panel.place_button.setDefaultAction(self.act["mode_grippers"])
-        self.docks["simulate"].visibilityChanged.connect(
-            lambda shown: shown and self.simulation.probe_devices())
+        self.docks["simulate"].visibilityChanged.connect(self.simulation.set_panel_visible)
         self._connect()
         app = QApplication.instance()
         if app is not None:

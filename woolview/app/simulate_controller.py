@@ -154,6 +154,10 @@ class SimulateController(QObject):
         self._infer_timer.setInterval(250)
         self._infer_timer.timeout.connect(self._infer_preview)
         self._inferring = False
+        self._infer_stale = True
+        self.panel_visible = False
+        """The Simulate panel is on screen: only then is the inferred pull worked out and
+        drawn (a window whose user never simulates infers nothing after each re-solve)."""
         self.alive = True
         """False once the window closed: late answers of workers are dropped."""
         viewer.mesh.set_runner(self.run_quietly)
@@ -211,6 +215,7 @@ class SimulateController(QObject):
         self.run = None
         self.inferred = None
         self.inferred_error = ""
+        self._infer_stale = True
         self.viewer.clear()
         self.show_viewer(False)
         self.damage.clear()
@@ -224,9 +229,12 @@ class SimulateController(QObject):
         self.runChanged.emit()
 
     def on_result(self) -> None:
-        """The registration changed: the inferred pull follows (in the background)."""
-        self.inferred = None
-        if self.source == "inferred":
+        """The registration changed: the inferred pull follows (in the background; the
+        one shown stays until the new one is there)."""
+        if self.model.result is None:
+            self.inferred = None
+        self._infer_stale = True
+        if self.source == "inferred" and self.panel_visible:
             self._infer_timer.start()
         self._redraw()
 
@@ -236,8 +244,18 @@ class SimulateController(QObject):
         """Simulate the pull ``"inferred"`` from the registration or the ``"user"``'s."""
         self.source = source
         self.panel.set_source(source)
-        if source == "inferred" and self.inferred is None:
+        if source == "inferred" and self.panel_visible and (self.inferred is None
+                                                            or self._infer_stale):
             self._infer_timer.start()
+        self._redraw()
+
+    def set_panel_visible(self, on: bool) -> None:
+        """The Simulate panel was shown or hidden (its dock's tab chosen or left)."""
+        self.panel_visible = on
+        if on:
+            self.probe_devices()
+            if self.source == "inferred" and (self.inferred is None or self._infer_stale):
+                self._infer_timer.start()
         self._redraw()
 
     def _mode_changed(self, mode: str) -> None:
@@ -249,6 +267,8 @@ class SimulateController(QObject):
             self.layer.update([])
         elif self.source == "user":
             self.layer.update(self.pull.grippers)
+        elif not self.panel_visible:
+            self.layer.update([])
         else:
             specs = [] if self.inferred is None else specs_from_pull(self.inferred,
                                                                      m_per_px=self.m_per_px)
@@ -297,7 +317,10 @@ class SimulateController(QObject):
                                   h.before_xy.copy(), h.after_xy.copy())
 
     def _infer_preview(self) -> None:
-        if self.source != "inferred" or self.model.session is None or self._inferring:
+        if self.source != "inferred" or self.model.session is None or not self.panel_visible:
+            return
+        if self._inferring:  # once the one going is done
+            self._infer_timer.start()
             return
         reg = self._registration()
         if reg is None:
@@ -306,6 +329,7 @@ class SimulateController(QObject):
         from ..physics.pull import infer_pull
 
         self._inferring = True
+        self._infer_stale = False
         session, m = self.model.session, self.m_per_px
 
         def done(out: Any) -> None:
@@ -326,12 +350,16 @@ class SimulateController(QObject):
         shape = self._photo_shape()
         if self.source == "user":
             return to_pull_path(self.pull.grippers, m_per_px=self.m_per_px, shape=shape)
-        if self.inferred is not None:
+        if self.inferred is not None and not self._infer_stale:
             return self.inferred
-        if self.model.result is None:
+        reg = self._registration()
+        if reg is None:
             raise ConfigError("no registration to infer the pull from: run the registration "
                               "(Ctrl+R) or place grippers (G)")
-        raise ConfigError(self.inferred_error or "the inferred pull is not ready yet; try again")
+        from ..physics.pull import infer_pull
+
+        # asked for now (an export): worked out here, a fraction of a second
+        return infer_pull(reg, m_per_px=self.m_per_px)
 
     def _radius_edited(self, value: int) -> None:
         i, g = self.pull.selected, self.pull.selected_spec()
