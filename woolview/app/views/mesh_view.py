@@ -114,6 +114,7 @@ def choose_backend(platform: str | None = None, forced: str | None = None) -> st
     platform = platform if platform is not None else QGuiApplication.platformName()
     if platform not in DISPLAY_PLATFORMS and forced != "interactive":
         return "offscreen"
+    os.environ.setdefault("QT_API", "pyside6")  # qtpy (under pyvistaqt): the app's binding
     try:
         import pyvistaqt  # noqa: F401
     except ImportError:
