@@ -232,3 +232,57 @@ def test_cli_simulate(pair_files, tmp_path):
         "simulate", str(folder / "before.png"), str(folder / "after.png"), "-o", str(tmp_path / "bad"),
         "--pull", str(tmp_path / "missing.json")])
     assert bad.exit_code != 0 and "not found" in bad.output
+
+
+def test_frames_stream_as_the_run_goes(pair_files):
+    """on_frame sees every recorded frame, in order, equal to the result's frames."""
+    from woolview.io import load_image
+    from woolview.physics import build_body, load_pull, simulate
+    from woolview.physics.material import parse_params
+
+    folder, inside, _ = pair_files
+    params = parse_params(FAST)
+    body = build_body(load_image(folder / "before.png"), inside, particles=SMALL["particles"],
+                      n_clusters=SMALL["clusters"], mm_per_px=MM_PER_PX, seed=0)
+    seen = []
+    res = simulate(body, load_pull(folder / "pull.json"), material=params.material,
+                   solver=params.solver, frames=3,
+                   on_frame=lambda k, t, p, d: seen.append((k, t, p, d)))
+    assert [k for k, *_ in seen] == [0, 1, 2, 3]
+    for k, t, p, d in seen:
+        assert t == res.times[k]
+        np.testing.assert_array_equal(p, res.positions[k])
+        np.testing.assert_array_equal(d, res.damage[k])
+
+
+def test_a_cancelled_write_leaves_the_folder_marked_incomplete(pair_files, tmp_path):
+    """write_simulation drops an old report.json first, writes the new one last and keeps
+    INCOMPLETE.txt until then: a cancelled write is visibly incomplete."""
+    from woolview.core.errors import Cancelled
+    from woolview.io import load_pair
+    from woolview.physics import build_body, load_pull, simulate, write_simulation
+    from woolview.physics.driver import INCOMPLETE
+    from woolview.physics.material import parse_params
+
+    folder, inside, _ = pair_files
+    pair = load_pair(folder / "before.png", folder / "after.png")
+    params = parse_params(FAST)
+    body = build_body(pair.before, inside, particles=SMALL["particles"],
+                      n_clusters=SMALL["clusters"], mm_per_px=MM_PER_PX, seed=0)
+    pull = load_pull(folder / "pull.json")
+    res = simulate(body, pull, material=params.material, solver=params.solver, frames=3)
+    out = tmp_path / "sim"
+    done = write_simulation(out, res, body, pull, params, pair, inside, inside)
+    assert (out / "report.json").exists() and not (out / INCOMPLETE).exists()
+    with np.load(done["files"]["particles"]) as written:
+        np.testing.assert_array_equal(written["positions_m"], res.positions)
+    calls = []
+
+    def stop_after_a_frame() -> bool:
+        calls.append(1)
+        return len(calls) > 1
+
+    with pytest.raises(Cancelled):
+        write_simulation(out, res, body, pull, params, pair, inside, inside,
+                         cancel=stop_after_a_frame)
+    assert (out / INCOMPLETE).exists() and not (out / "report.json").exists()

@@ -227,6 +227,7 @@ def simulate(
         None, help="a `woolview register` output folder for --pull auto (default: the pair is "
         "registered with the dense preset first)"),
     dim: int = typer.Option(2, help="2 (plane stress sheet) or 3 (slab)"),
+    mm_per_px: float = typer.Option(0.54, "--mm-per-px", help="pixel size at the fleece, mm"),
     mesh: Optional[Path] = typer.Option(None, help="a fleece scan (.ply/.obj/.stl); implies 3D"),
     seed: int = typer.Option(0, help="particle seed (the same seed gives the same files)"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
@@ -253,7 +254,7 @@ def simulate(
             res = run_simulation(
                 before, after, out, particles=particles, device=device, params=params,
                 pull=pull if pull == "auto" else Path(pull), frames=frames, dim=dim, mesh=mesh,
-                registration=reg, seed=seed, progress=bar)
+                mm_per_px=mm_per_px, registration=reg, seed=seed, progress=bar)
     rep = res["report"]
     sim = rep["simulation"]
     out_console.print(

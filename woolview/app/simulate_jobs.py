@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import inspect
 import math
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -263,41 +262,27 @@ def simulate_pull(inputs: SimulationInputs, progress: ProgressCallback | None = 
 def export_run(run: SimulationRun, pair: ImagePair, out_dir: Path,
                progress: ProgressCallback | None = None, cancel: CancelArg = None
                ) -> dict[str, Any]:
-    """Write ``run`` as ``woolview simulate`` writes a run into ``out_dir``.
+    """Write the run shown as ``woolview simulate`` writes a run into ``out_dir``.
 
-    :func:`woolview.physics.run_simulation` runs it again with the same scene,
-    pull, parameters and seed (a run repeats exactly for a seed), so the folder
-    is the command line's; the photos are the session's (a resized photo is
-    written to a temporary folder first). Returns run_simulation's dict, with
-    ``"same"``: whether the particles written are those shown.
+    :func:`woolview.physics.write_simulation` writes the result in memory (the
+    particles written are those shown; nothing is simulated again); the folder
+    holds ``INCOMPLETE.txt`` until its ``report.json`` lands. Returns its dict,
+    with ``"same"``: whether the particles written are those shown.
     """
-    from ..io.images import save_image
-    from ..physics.driver import run_simulation
+    from ..physics import write_simulation
+    from ..segment import segment_fleece
 
-    inp, st = run.inputs, run.inputs.settings
-    with tempfile.TemporaryDirectory(prefix="woolview-sim-") as tmp:
-        before, after = pair.before_path, pair.after_path
-        resized = (before is None or after is None
-                   or any(_photo_size(p) != pair.shape for p in (before, after)))
-        if resized:
-            before, after = Path(tmp) / "before.png", Path(tmp) / "after.png"
-            save_image(before, pair.before)
-            save_image(after, pair.after)
-        out = run_simulation(before, after, out_dir, particles=st.particles, device=st.device,
-                             params=inp.params, pull=run.pull, frames=st.frames,
-                             mm_per_px=st.mm_per_px, clusters=st.clusters,
-                             registration=inp.registration, seed=st.seed,
-                             progress=progress, cancel=cancel)
+    inp = run.inputs
+    reg = inp.registration
+    before_mask = inp.before_mask if inp.before_mask is not None else (
+        reg.before_mask if reg is not None else segment_fleece(pair.before))
+    after_mask = reg.after_mask if reg is not None else segment_fleece(pair.after)
+    out = write_simulation(out_dir, run.result, run.body, run.pull, inp.params, pair,
+                           before_mask, after_mask, registration=reg, seed=inp.settings.seed,
+                           progress=progress, cancel=cancel)
     with np.load(out["files"]["particles"]) as written:
         out["same"] = bool(np.array_equal(written["positions_m"], run.result.positions))
     return out
-
-
-def _photo_size(path: Path) -> tuple[int, int]:
-    from ..io.images import read_image_size
-
-    w, h = read_image_size(path)
-    return (h, w)
 
 
 # ---- pictures --------------------------------------------------------------------

@@ -69,9 +69,11 @@ _LAZY = {
     "PhysicsCorrespondences": ".correspond",
     "load_material": ".correspond",
     "physics_correspondences": ".correspond",
+    "region_pull": ".correspond",
     "shipped_material_path": ".correspond",
     "SimulationResult": ".driver",
     "run_simulation": ".driver",
+    "write_simulation": ".driver",
     "simulate": ".driver",
     "simulation_errors": ".driver",
 }

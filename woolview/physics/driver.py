@@ -15,19 +15,38 @@ import io
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..core.atomic import atomic_save_npz, atomic_write_bytes, atomic_write_json, atomic_write_text
+from ..core.atomic import (
+    atomic_save_npz,
+    atomic_write_bytes,
+    atomic_write_json,
+    atomic_write_text,
+)
 from ..core.errors import ConfigError
 from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
 from .body import DEFAULT_MM_PER_PX, Body, DirectionMethod, build_body
-from .material import MaterialParams, SimulationParams, SolverSettings, load_params, parse_params
+from .material import (
+    MaterialParams,
+    SimulationParams,
+    SolverSettings,
+    load_params,
+    parse_params,
+)
 from .mpm import Ground, MPMSolver, SimulationError, stable_dt
-from .pull import PullPath, RegistrationArrays, infer_pull, load_pull, load_registration, parse_pull
+from .pull import (
+    PullPath,
+    RegistrationArrays,
+    infer_pull,
+    load_pull,
+    load_registration,
+    parse_pull,
+)
 from .render import damage_image, damage_rgb, particle_mask, render_particles
 
 MAX_FRAMES = 1000
@@ -142,6 +161,7 @@ def simulate(
     frames: int = 20,
     device: str = "cpu",
     track_px: np.ndarray | None = None,
+    on_frame: Callable[[int, float, np.ndarray, np.ndarray], None] | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelArg = None,
 ) -> SimulationResult:
@@ -162,6 +182,10 @@ def simulate(
         Warp device: ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
     track_px : (P, 2) float, optional
         Points to follow, before-photo px; each follows its nearest particle.
+    on_frame : callable(k, time_s, positions_m, damage), optional
+        Called with every recorded frame as it is reached (the rest state is
+        frame 0), so a viewer can show the run while it goes on; the arrays are
+        the frame's own copies, ``(N, dim)`` metres and ``(N,)`` in [0, 1].
     progress : callable, optional
         ``progress("simulate", fraction)`` after each frame.
     cancel : CancelToken or callable, optional
@@ -227,6 +251,8 @@ def simulate(
     positions[0] = sim.positions()
     damage[0] = sim.damage()
     times = np.zeros(k)
+    if on_frame is not None:
+        on_frame(0, 0.0, positions[0].copy(), damage[0].copy())
     chunk = per_frame if sim.device.is_cuda else min(per_frame, 250)
     t1 = time.perf_counter()
     for f in range(1, k):
@@ -243,6 +269,8 @@ def simulate(
         times[f] = sim.time
         if not np.all(np.isfinite(positions[f])):
             raise SimulationError(f"simulation became unstable at t = {sim.time:.4f} s (NaN positions)")
+        if on_frame is not None:
+            on_frame(f, float(times[f]), positions[f].copy(), damage[f].copy())
         report(progress, "simulate", f / frames)
         check_cancel(cancel)
     sim.synchronize()
@@ -503,7 +531,7 @@ def run_simulation(
     """
     from ..io.images import load_pair
     from ..segment import segment_fleece
-    from .mesh import align_mesh, deform_mesh, export_mesh, load_mesh, mesh_from_mask
+    from .mesh import align_mesh, load_mesh
 
     t_start = time.perf_counter()
     out = Path(out_dir)
@@ -537,9 +565,78 @@ def run_simulation(
                       frames=frames, device=device, track_px=tracks_in, progress=progress,
                       cancel=cancel)
     check_cancel(cancel)
-    t_write0 = time.perf_counter()
+    return write_simulation(
+        out, result, body, the_pull, sim_params, pair, before_mask, after_mask,
+        registration=reg, scan=scan, seed=seed, animation=animation,
+        scene_seconds=t_scene, started=t_start, progress=progress, cancel=cancel)
 
+INCOMPLETE = "INCOMPLETE.txt"
+"""Present in a simulation folder while it is written (``report.json`` comes last)."""
+
+
+def write_simulation(
+    out_dir: str | Path,
+    result: SimulationResult,
+    body: Body,
+    pull: PullPath,
+    params: SimulationParams,
+    pair: Any,
+    before_mask: np.ndarray,
+    after_mask: np.ndarray,
+    *,
+    registration: RegistrationArrays | None = None,
+    scan: Any = None,
+    seed: int = 0,
+    animation: bool = True,
+    scene_seconds: float = 0.0,
+    started: float | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelArg = None,
+) -> dict[str, Any]:
+    """Write the output folder of a simulation already run (see :func:`run_simulation`).
+
+    The folder holds ``INCOMPLETE.txt`` while it is written and loses any
+    earlier ``report.json`` first; ``report.json`` is written last, so a folder
+    with a report is complete. ``cancel`` is checked between frames.
+
+    Parameters
+    ----------
+    out_dir : path
+    result : SimulationResult
+    body : Body
+        The body ``result`` was simulated from.
+    pull : PullPath
+    params : SimulationParams
+    pair : ImagePair
+        The photos (the before photo is drawn under the frames).
+    before_mask, after_mask : (H, W) bool
+    registration : RegistrationArrays, optional
+        Gives the report's correspondence error.
+    scan : trimesh.Trimesh, optional
+        The aligned scan the body was sampled from (else the mask's extrusion is
+        the rest mesh).
+    seed, animation, scene_seconds, started
+        Recorded in the report / ``animation.gif`` written or not.
+
+    Returns
+    -------
+    dict
+        ``{"files": {name: path}, "report": {...}}``.
+    """
+    from .mesh import deform_mesh, export_mesh, mesh_from_mask
+
+    the_pull, sim_params = pull, params
+    t_write0 = time.perf_counter()
+    out = Path(out_dir)
+    frames = result.num_frames - 1
+    reg = registration
     files: dict[str, Path] = {}
+    out.mkdir(parents=True, exist_ok=True)
+    marker = out / INCOMPLETE
+    atomic_write_text(marker, "a simulation is being written here; report.json comes last\n")
+    stale = out / "report.json"
+    if stale.exists():
+        stale.unlink()
     (out / "frames").mkdir(parents=True, exist_ok=True)
     spacing_px = body.spacing / body.m_per_px
     pictures = []
@@ -550,6 +647,7 @@ def run_simulation(
         atomic_write_bytes(path, _png_bytes(frame))
         pictures.append(frame)
         report(progress, "write", 0.6 * (f + 1) / result.num_frames)
+        check_cancel(cancel)
     files["frames"] = out / "frames"
     if animation:
         small = [p[:: max(1, p.shape[1] // 640), :: max(1, p.shape[1] // 640)] for p in pictures]
@@ -609,8 +707,8 @@ def run_simulation(
     final = result.damage[-1]
     summary = {
         "pair": pair.name,
-        "before": str(before_path),
-        "after": str(after_path),
+        "before": str(pair.before_path) if pair.before_path else None,
+        "after": str(pair.after_path) if pair.after_path else None,
         "body": {**body.info, "dim": body.dim, "thickness_m": body.thickness,
                  "spacing_m": body.spacing, "m_per_px": body.m_per_px},
         "simulation": result.info,
@@ -620,14 +718,15 @@ def run_simulation(
                    "fraction_over_0.5": float(np.mean(final > 0.5))},
         "tracks": {"points": int(len(result.track_index))},
         "errors": errors,
-        "seconds": {"scene": round(t_scene, 3), "simulate": result.info["run_seconds"],
+        "seconds": {"scene": round(scene_seconds, 3), "simulate": result.info["run_seconds"],
                     "prepare": result.info["prepare_seconds"],
                     "write": round(time.perf_counter() - t_write0, 3),
-                    "total": round(time.perf_counter() - t_start, 3)},
+                    "total": round(time.perf_counter() - (started or t_write0), 3)},
         "seed": seed,
     }
     files["report"] = out / "report.json"
     summary["files"] = {k: str(v.relative_to(out)) for k, v in files.items()}
     atomic_write_json(files["report"], summary)
+    marker.unlink()
     report(progress, "write", 1.0)
     return {"files": files, "report": summary}
