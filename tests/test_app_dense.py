@@ -120,7 +120,7 @@ def map_difference(r: RegistrationResult, ref: RegistrationResult) -> float:
 
 
 def test_run_stages_follow_the_config():
-    optional = ("dense", "physics")  # stages only some presets run
+    optional = ("dense", "physics", "refine")  # stages only some presets run
     assert run_stages(preset("sparse")) == tuple(s for s in STAGES if s not in optional)
     assert run_stages(DENSE) == tuple(s for s in STAGES if s != "physics")
     assert "dense" in STAGES

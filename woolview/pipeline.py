@@ -1,7 +1,7 @@
 """Run the registration stages a configuration names.
 
 ``register(pair, config)`` = segment + detect + match + filter (+ densify)
-(+ simulate) + :func:`woolview.fitting.fit`. It is the single entry point of the command line,
+(+ simulate) (+ refine) + :func:`woolview.fitting.fit`. It is the single entry point of the command line,
 the batch tools, the evaluation and the desktop app; everything after the
 correspondences is the fit any caller of :mod:`woolview.fitting` gets.
 """
@@ -21,10 +21,11 @@ from .fitting import FIT_STAGES, RegistrationResult, fit, fit_deformation, fleec
 __all__ = ["OPTIONAL_STAGES", "STAGES", "RegistrationResult", "detection_scale",
            "filter_matches", "register", "run_stages"]
 
-STAGES = ("segment", "features", "match", "filter", "dense", "physics", *FIT_STAGES[1:])
+STAGES = ("segment", "features", "match", "filter", "dense", "physics", "refine",
+          *FIT_STAGES[1:])
 """Progress stages of :func:`register`, in order (``dense`` only when densifying,
-``physics`` only when simulating)."""
-OPTIONAL_STAGES = ("dense", "physics")
+``physics`` only when simulating, ``refine`` only when refining)."""
+OPTIONAL_STAGES = ("dense", "physics", "refine")
 
 
 def run_stages(config: RegistrationConfig) -> tuple[str, ...]:
@@ -32,7 +33,7 @@ def run_stages(config: RegistrationConfig) -> tuple[str, ...]:
     if config.deform.method == "none":
         return ("segment", *FIT_STAGES[1:])
     return tuple(s for s in STAGES if (s != "dense" or config.densify)
-                 and (s != "physics" or config.simulate))
+                 and (s != "physics" or config.simulate) and (s != "refine" or config.refine))
 
 
 def detection_scale(shape: tuple[int, int], detect_size: int) -> float:
@@ -140,6 +141,11 @@ def register(
             added, stages["physics"] = _physics_stage(pair, correspondences, masks, config,
                                                       progress=progress, cancel=cancel)
         correspondences = Matches.concatenate([correspondences, added])
+    if config.refine:
+        with timed(timings, "refine", progress, cancel):
+            added, stages["refine"] = _refine_stage(pair, correspondences, masks, config,
+                                                    cancel=cancel)
+        correspondences = Matches.concatenate([correspondences, added])
 
     result = fit(pair, correspondences, config, masks=masks, timings=timings,
                  progress=progress, cancel=cancel)
@@ -179,3 +185,21 @@ def _physics_stage(pair: ImagePair, correspondences: Matches,
     except EmptyMaskError as exc:
         return Matches.empty("physics"), {"matches": 0, "skipped": str(exc), "material": material}
     return out.matches, {**out.summary(), "material": material}
+
+
+def _refine_stage(pair: ImagePair, correspondences: Matches,
+                  masks: tuple[np.ndarray, np.ndarray], config: RegistrationConfig, *,
+                  cancel: CancelArg) -> tuple[Matches, dict]:
+    """Refinement correspondences (:mod:`woolview.refine.flow`): the correspondences so
+    far are fitted and mapped once, and the consistent optical flow between the before
+    photo and the after photo warped by that map adds correspondences on kept wool.
+    The final fit then takes them with the others (cold, so that fitting the result's
+    correspondences again gives the same registration)."""
+    from .refine import flow_refinement
+
+    before_mask, after_mask = masks
+    interim = fit_deformation(correspondences, before_mask, config, cancel=cancel)
+    map_x, map_y = interim.dense_map(pair.shape, before_mask)
+    out = flow_refinement(pair.before, pair.after, before_mask, after_mask, map_x, map_y,
+                          config=config.flow, cancel=cancel)
+    return out.matches, out.summary()

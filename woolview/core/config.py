@@ -182,6 +182,10 @@ class DenseConfig(_Stage):
 class PhysicsConfig(_Stage):
     """Physics correspondences from a simulated pull (thesis ch. 5, fig. 5.1).
 
+    Experimental: on the shared fleeces held out from the material fit they leave the
+    marker error at the torn edge where ``dense`` has it (README, "Material fit and
+    physics correspondences").
+
     The defaults are those the shipped material was fitted with (particles, pull
     speed, fibre clusters): a material is fitted at one resolution and pull speed and
     behaves differently at others.
@@ -216,6 +220,31 @@ class PhysicsConfig(_Stage):
         1.0, ge=0.0, le=MAX_ORIGIN_WEIGHT, description="weight of each physics correspondence")
 
 
+class RefineConfig(_Stage):
+    """Photometric refinement after the deformation (coarse to fine).
+
+    The registration takes the large motion; a dense optical flow (OpenCV DIS) between
+    the before photo and the after photo warped onto it takes the last pixels. Only
+    kept wool whose forward and backward flows agree is used, and every
+    ``spacing``-th pixel of it becomes a correspondence (origin ``dense``) that joins
+    the fit, so removed wool is never filled in and the map stays the deformation's.
+    Lengths are in full-resolution pixels.
+    """
+
+    preset: Literal["ultrafast", "fast", "medium"] = Field(
+        "medium", description="OpenCV DIS optical flow preset")
+    scale: float = Field(
+        0.5, ge=0.1, le=1.0, description="the flow is computed on the photos resized by this")
+    consistency_px: float = Field(
+        1.5, gt=0.0, le=100.0, description="largest forward-backward flow disagreement kept, px")
+    margin_px: int = Field(
+        5, ge=0, le=256, description="kept wool this close to removed wool or the fleece edge "
+        "is left out")
+    spacing: int = Field(16, ge=2, le=512, description="one correspondence per cell of this size, px")
+    weight: float = Field(
+        1.0, ge=0.0, le=MAX_ORIGIN_WEIGHT, description="weight of each refinement correspondence")
+
+
 class SkirtingConfig(_Stage):
     min_area: int = Field(200, ge=0, le=INT32_MAX, description="smallest removed region kept, px")
     smooth_radius: int = Field(3, ge=0, le=256, description="smoothing of the removed mask, px")
@@ -236,6 +265,11 @@ class RegistrationConfig(_Stage):
     simulate: bool = Field(
         False, description="add physics correspondences from a simulated pull (thesis ch. 5)")
     physics: PhysicsConfig = PhysicsConfig()
+    refine: bool = Field(
+        False, description="photometric refinement after the deformation: a consistent "
+        "optical flow between the before photo and the warped after photo adds "
+        "correspondences, then the deformation is fitted again")
+    flow: RefineConfig = RefineConfig()
     seed: int = Field(
         0, ge=0, le=INT32_MAX, description="seeds FLANN, RANSAC and TPS thinning (a C int)"
     )
@@ -245,6 +279,9 @@ class RegistrationConfig(_Stage):
         if self.densify and self.deform.method == "none":
             raise ValueError("the dense stage grows matches for a deformation model: "
                              "densify needs deform.method other than 'none'")
+        if self.refine and self.deform.method == "none":
+            raise ValueError("the refinement corrects a deformation: refine needs "
+                             "deform.method other than 'none'")
         if self.simulate and self.deform.method == "none":
             raise ValueError("the physics stage adds matches for a deformation model: "
                              "simulate needs deform.method other than 'none'")
@@ -274,6 +311,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "filter.method": "arap",
         "deform.method": "arap",
         "densify": True,
+        "refine": True,
     },
     "physics": {
         "filter.method": "arap",
@@ -284,7 +322,8 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 """Named thesis variants: ``rigid`` = SIFT + RANSAC + affine; ``sparse`` = SIFT +
 ARAP filter + ARAP deformation (chapter 3 with the section 4.6 deformation);
-``dense`` = ``sparse`` + the sparse-to-dense growth of chapter 4; ``physics`` =
+``dense`` = ``sparse`` + the sparse-to-dense growth of chapter 4 + the photometric
+refinement (:class:`RefineConfig`); ``physics`` =
 ``dense`` + correspondences from the simulated pull of chapter 5 (experimental:
 see the README's measurements)."""
 
