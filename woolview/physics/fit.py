@@ -705,6 +705,8 @@ def fit_material(
     gpu = {"GPU": 1}
     resources = gpu if (device.startswith("cuda") and not executor.in_process
                         and executor.offers(gpu)) else None
+    # a GPU-bound worker sees its one GPU as cuda:0, whatever "cuda:N" was asked for
+    task_device = "cuda" if resources else device
     n_cases = len(names)
     total = (int(s.evaluate_start) + s.generations * s.popsize) * n_cases
     done = [sum(len(c["cases"]) for g in state["generations"][:s.generations]
@@ -724,7 +726,7 @@ def fit_material(
         m = material_from_unit(rec["x"], s.space, s.start)
         return {"case": str(case_paths[case_index]), "material": m.model_dump(mode="json"),
                 "solver": solver, "particles": s.particles, "clusters": s.clusters,
-                "seed": s.seed, "mm_per_px": s.mm_per_px, "device": device,
+                "seed": s.seed, "mm_per_px": s.mm_per_px, "device": task_device,
                 "corr_weight": s.corr_weight, "pixel_weight": s.pixel_weight,
                 "key": [rec["generation"], rec["index"], names[case_index]]}
 
