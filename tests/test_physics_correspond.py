@@ -198,3 +198,20 @@ def test_cli_fit_material_tiny_fit_and_resume(tmp_path):
     assert json.loads((work / "card.json").read_text())["seconds"]["tasks"] == 3
     bad = runner.invoke(app, [*args[:2], "--exclude", "sample_data", *args[2:]])
     assert bad.exit_code == 2 and "no training pair left" in bad.output
+
+
+def test_cli_fit_material_prepare_only_writes_cases_and_no_fit(tmp_path):
+    from woolview.cli import app
+    from woolview.physics.fit import load_case
+
+    out = tmp_path / "m.json"
+    res = CliRunner().invoke(app, ["fit-material", str(ROOT / "sample_data"), "-o", str(out),
+                                   "--preset", "sparse", "--particles", "600", "--prepare-only",
+                                   "-q"])
+    assert res.exit_code == 0, res.output
+    work = tmp_path / "m_fit"
+    assert sorted(p.name for p in work.iterdir()) == ["cases"] and not out.exists()
+    (case_file,) = (work / "cases").iterdir()
+    assert str(case_file) in res.output.replace("\n", "")
+    case = load_case(case_file)
+    assert case.name == "sample_data" and len(case.before_xy) > 0 and case.removed.any()

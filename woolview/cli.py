@@ -320,6 +320,10 @@ def fit_material_(
         None, "--scheduler", help="address of a running Dask scheduler instead of a local cluster"),
     best_frames: int = typer.Option(10, "--best-frames", help="frames of the best candidate's "
                                     "simulation (0: do not write it)"),
+    prepare_only: bool = typer.Option(
+        False, "--prepare-only", help="register the training pairs, write their fit cases "
+        "to <stem>_fit/cases/ and stop (fit them elsewhere, e.g. on a GPU machine, with "
+        "woolview.physics.fit_material or benchmarks/bench_fit.py)"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
 ) -> None:
     """Fit the fracture simulation's material by CMA-ES so that simulated pulls look like the
@@ -414,6 +418,10 @@ def fit_material_(
                 case.info["registration_seconds"] = round(time.perf_counter() - t_reg, 2)
                 save_case(case, path)
             case_paths.append(path)
+    if prepare_only:
+        for path in case_paths:
+            out_console.print(str(path), highlight=False)
+        return
     if state.exists() and not quiet:
         console.print(f"resuming the fit in {escape(str(work))} (--restart to start again)",
                       highlight=False)
