@@ -33,6 +33,13 @@ def test_map_contract(sparse_results):
     kept = sp.before_mask & ~sp.removed & r.before_mask
     diff = np.abs(warped[kept].astype(int) - sp.before[kept].astype(int)).mean()
     assert diff < 12, diff
+    # register fills in the confidence map (a plain fit does not)
+    c = r.confidence
+    assert c.dtype == np.float32 and c.shape == (h, w)
+    assert np.isnan(c[~r.before_mask]).all() and (c[r.before_mask] >= 0).all()
+    assert (c[r.before_mask] <= 1).all() and np.median(c[r.before_mask & ~r.removed]) > 0.5
+    assert set(r.stages["confidence"]) >= {"median", "skirting_line_low_fraction"}
+    assert "confidence" in r.timings and "confidence" in r.summary()["stages"]
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -130,6 +137,7 @@ def test_dense_preset_honours_the_configured_model(method):
     assert r.deformation.name == method and r.summary()["deformation"] == method
     assert len(r.dense_matches) > 0
     assert set(r.correspondences.origin) == {"sparse", "dense"}
+    assert r.confidence is not None and "refine" in r.stages  # with the flow term
 
 
 def test_dense_without_a_model_is_a_config_error():

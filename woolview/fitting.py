@@ -84,6 +84,11 @@ class RegistrationResult:
         The filter's verdict on ``putative``.
     stages : dict
         Reports of optional stages (``"dense"``: :meth:`DenseResult.summary`).
+    confidence : (H, W) float32 or None
+        How sure the registration is per before pixel, in [0, 1], NaN outside the
+        before fleece (:func:`woolview.refine.registration_confidence`).
+        :func:`woolview.pipeline.register` fills it in; :func:`fit` leaves it None
+        (the app's live re-solve does not pay for it).
     """
 
     name: str
@@ -102,6 +107,7 @@ class RegistrationResult:
     putative: Matches = field(default_factory=Matches.empty)
     inliers: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     stages: dict[str, dict] = field(default_factory=dict)
+    confidence: np.ndarray | None = None
 
     @property
     def matches(self) -> Matches:

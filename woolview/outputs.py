@@ -3,7 +3,7 @@ and the manifest that says they belong together.
 
 ``save_result`` writes what ``woolview register`` promises (see the README):
 ``registration.npz`` and ``skirting_line.geojson`` (the contract), the overlay,
-matches, warped-after and removed pictures, ``report.json``, and last
+matches, warped-after, removed and confidence pictures, ``report.json``, and last
 ``manifest.json``: the size and SHA-256 of each of those files. ``load_result``
 reads a folder back and accepts it only when the manifest is there and every
 file matches it.
@@ -28,25 +28,35 @@ unverified. One writer per folder at a time.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import tempfile
+import zipfile
 from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
-from .core.atomic import atomic_save_npz, atomic_write_json, atomic_write_text
+from .core.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text
 from .core.errors import IncompleteResultError, OutputError
 from .core.types import ImagePair
 from .fitting import RegistrationResult
 from .io.images import save_image
+from .refine.confidence import (
+    LOW_CONFIDENCE,
+    confidence_summary,
+    line_confidence,
+    registration_confidence,
+)
 from .skirting import to_geojson
-from .viz import draw_matches, draw_overlay
+from .viz import draw_confidence, draw_matches, draw_overlay
 
 __all__ = ["CONTRACT_FILES", "INCOMPLETE", "MANIFEST", "RESULT_FILES", "ResultFolder",
            "clean_temporaries", "claimed_output_dir", "load_registration_npz", "load_result",
@@ -61,14 +71,25 @@ RESULT_FILES: dict[str, str] = {
     "matches": "matches.png",
     "warped_after": "warped_after.png",
     "removed": "removed.png",
+    "confidence": "confidence.png",
     "report": "report.json",
 }
 """The files of a register folder that the manifest covers, by short name."""
 MANIFEST = "manifest.json"
 INCOMPLETE = "INCOMPLETE.txt"
 MANIFEST_KIND = "woolview-register-result"
-MANIFEST_FORMAT = 1
+MANIFEST_FORMAT = 2
+"""2: ``confidence.png`` and the ``confidence`` array; folders of format 1 (without
+them) still verify and load."""
+_FILES_OF_FORMAT = {1: tuple(n for k, n in RESULT_FILES.items() if k != "confidence"),
+                    2: tuple(RESULT_FILES.values())}
 REGISTRATION_ARRAYS = ("map_x", "map_y", "removed", "before_mask", "after_mask")
+"""Arrays every ``registration.npz`` holds; format 2 adds ``confidence``."""
+NPZ_LEVEL = 1
+"""zlib level of ``registration.npz``: on a 2464 x 1028 pair 0.39 s against 0.66 s for
+``np.savez_compressed``'s level 6, for a file 0.5 % larger. The pictures keep OpenCV's
+default PNG encoding (its fast setting: an explicit level 1 is twice as slow and 3 %
+larger)."""
 _OWN_NAMES = (*RESULT_FILES.values(), MANIFEST, INCOMPLETE)
 _PROBE_PREFIX = ".woolview-probe-"
 _INCOMPLETE_TEXT = (
@@ -183,15 +204,41 @@ def clean_temporaries(out_dir: str | Path, names: Sequence[str] = _OWN_NAMES) ->
 
 def save_registration_npz(path: str | Path, result: RegistrationResult) -> None:
     """``registration.npz``: ``map_x``, ``map_y`` (float32, NaN outside the before
-    fleece) and ``removed`` (uint8), plus both fleece masks."""
-    atomic_save_npz(
-        path,
-        map_x=result.map_x.astype(np.float32),
-        map_y=result.map_y.astype(np.float32),
-        removed=result.removed.astype(np.uint8),
-        before_mask=result.before_mask.astype(np.uint8),
-        after_mask=result.after_mask.astype(np.uint8),
-    )
+    fleece) and ``removed`` (uint8), both fleece masks, and ``confidence`` (float16 in
+    [0, 1], NaN outside the before fleece) when the result has one."""
+    arrays = {
+        "map_x": result.map_x.astype(np.float32),
+        "map_y": result.map_y.astype(np.float32),
+        "removed": result.removed.astype(np.uint8),
+        "before_mask": result.before_mask.astype(np.uint8),
+        "after_mask": result.after_mask.astype(np.uint8),
+    }
+    if result.confidence is not None:
+        arrays["confidence"] = result.confidence.astype(np.float16)
+    atomic_write_bytes(path, _npz_bytes(arrays, NPZ_LEVEL))
+
+
+def _npz_bytes(arrays: dict[str, np.ndarray], level: int) -> bytes:
+    """An ``.npz`` (what ``np.savez_compressed`` writes, at zlib ``level``)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=level) as z:
+        for name, arr in arrays.items():
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.asanyarray(arr), allow_pickle=False)
+            z.writestr(name + ".npy", member.getvalue())
+    return buf.getvalue()
+
+
+def _png_bytes(image: np.ndarray) -> bytes:
+    """An RGB (or grey) uint8 picture as PNG (what :func:`~woolview.io.images.save_image`
+    writes), to be written by the caller."""
+    arr = np.asarray(image)
+    if arr.ndim == 3:
+        arr = arr[:, :, ::-1]
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(arr))
+    if not ok:
+        raise OutputError("cannot encode a PNG picture")
+    return buf.tobytes()
 
 
 def load_registration_npz(path: str | Path) -> dict[str, np.ndarray]:
@@ -214,7 +261,10 @@ def save_result(
     """Write every output of a registration into ``out_dir``, then its manifest.
 
     Files: :data:`RESULT_FILES`, then ``manifest.json``. While they are written
-    ``INCOMPLETE.txt`` marks the folder (see the module docstring).
+    ``INCOMPLETE.txt`` marks the folder (see the module docstring). A result without
+    a confidence map (a plain :func:`~woolview.fitting.fit`, such as the app's re-fit)
+    gets one computed from its correspondences for the files (without the flow term;
+    ``result`` itself is left as it is).
 
     Returns
     -------
@@ -231,20 +281,35 @@ def save_result(
     _unlink(out / MANIFEST)
     clean_temporaries(out)
     paths = {key: out / name for key, name in RESULT_FILES.items()}
-    save_registration_npz(paths["registration"], result)
+    if result.confidence is None:  # a fit of given correspondences (the app's re-fit)
+        confidence = registration_confidence(result)
+        result = replace(result, confidence=confidence, stages={
+            **result.stages, "confidence": confidence_summary(
+                confidence, result.before_mask, result.removed, result.skirting_line)})
     atomic_write_json(
         paths["skirting_line"],
         to_geojson(result.skirting_line, {"pair": result.name, "preset": result.config.preset}),
     )
-    save_image(
-        paths["overlay"],
-        draw_overlay(pair.before, result.removed, result.skirting_line,
-                     before_mask=result.before_mask),
-    )
-    save_image(paths["matches"], draw_matches(pair.before, pair.after, result.putative,
-                                              result.inliers))
-    save_image(paths["warped_after"], result.warped_after(pair.after))
-    save_image(paths["removed"], result.removed.astype(np.uint8) * 255)
+    # the pictures are drawn and encoded, and the arrays compressed, on two threads
+    # (OpenCV and zlib let go of the GIL): the files are the same as one by one
+    line_conf = line_confidence(result.confidence, result.skirting_line, removed=result.removed)
+    jobs = {
+        "registration": lambda: save_registration_npz(paths["registration"], result),
+        "overlay": lambda: atomic_write_bytes(paths["overlay"], _png_bytes(draw_overlay(
+            pair.before, result.removed, result.skirting_line, before_mask=result.before_mask,
+            line_confidence=line_conf, low_confidence=LOW_CONFIDENCE))),
+        "matches": lambda: atomic_write_bytes(paths["matches"], _png_bytes(draw_matches(
+            pair.before, pair.after, result.putative, result.inliers))),
+        "warped_after": lambda: atomic_write_bytes(paths["warped_after"], _png_bytes(
+            result.warped_after(pair.after))),
+        "removed": lambda: atomic_write_bytes(paths["removed"], _png_bytes(
+            result.removed.astype(np.uint8) * 255)),
+        "confidence": lambda: atomic_write_bytes(paths["confidence"], _png_bytes(
+            draw_confidence(pair.before, result.confidence))),
+    }
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        for f in [pool.submit(job) for job in jobs.values()]:
+            f.result()
     report = result.summary()
     report["inputs"] = {
         "before": str(pair.before_path) if pair.before_path else None,
@@ -337,7 +402,8 @@ class ResultFolder:
     paths : dict of short name (see :data:`RESULT_FILES`) to path
     arrays : dict of str to ndarray
         ``registration.npz``: ``map_x``, ``map_y`` (H, W) float32, ``removed``,
-        ``before_mask``, ``after_mask`` (H, W) uint8.
+        ``before_mask``, ``after_mask`` (H, W) uint8, and (format 2) ``confidence``
+        (H, W) float16 in [0, 1], NaN outside the before fleece.
     report : dict
         ``report.json``.
     skirting_line : dict
@@ -391,14 +457,15 @@ def verify_result(folder: str | Path) -> dict[str, Any]:
         raise IncompleteResultError(f"{out}: {MANIFEST} has format {fmt!r}, which this "
                                     f"woolview does not read (up to {MANIFEST_FORMAT})")
     files = manifest.get("files")
-    if not isinstance(files, dict) or set(files) != set(RESULT_FILES.values()):
+    expected = _FILES_OF_FORMAT.get(fmt, ())
+    if not isinstance(files, dict) or set(files) != set(expected):
         raise IncompleteResultError(f"{out}: {MANIFEST} does not list the register files")
-    for name, expected in files.items():
+    for name, listed in files.items():
         path = out / name
         if not path.is_file():
             raise IncompleteResultError(f"{out} is incomplete: {name} is missing")
-        if not isinstance(expected, dict) or _fingerprint(path) != {
-                "bytes": expected.get("bytes"), "sha256": expected.get("sha256")}:
+        if not isinstance(listed, dict) or _fingerprint(path) != {
+                "bytes": listed.get("bytes"), "sha256": listed.get("sha256")}:
             raise IncompleteResultError(
                 f"{out} is inconsistent: {name} differs from the one its {MANIFEST} lists "
                 "(changed or replaced after the run); run woolview register again")
@@ -416,17 +483,20 @@ def load_result(folder: str | Path) -> ResultFolder:
     """
     out = Path(folder)
     manifest = verify_result(out)
-    paths = {key: out / name for key, name in RESULT_FILES.items()}
+    paths = {key: out / name for key, name in RESULT_FILES.items() if name in manifest["files"]}
     try:
         arrays = load_registration_npz(paths["registration"])
         report = json.loads(paths["report"].read_text(encoding="utf-8"))
         line = json.loads(paths["skirting_line"].read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise IncompleteResultError(f"{out} is damaged: {exc}") from None
-    missing = [k for k in REGISTRATION_ARRAYS if k not in arrays]
+    missing = [k for k in REGISTRATION_ARRAYS + (("confidence",) if manifest["format"] >= 2 else ())
+               if k not in arrays]
     if missing:
         raise IncompleteResultError(f"{out}: registration.npz lacks {', '.join(missing)}")
-    shapes = {arrays[k].shape for k in REGISTRATION_ARRAYS}
+    shapes = {arrays[k].shape for k in REGISTRATION_ARRAYS if k in arrays}
+    if "confidence" in arrays:
+        shapes.add(arrays["confidence"].shape)
     inputs = report.get("inputs") if isinstance(report, dict) else None
     size = (inputs.get("height"), inputs.get("width")) if isinstance(inputs, dict) else None
     if len(shapes) != 1 or shapes != {size}:

@@ -8,6 +8,8 @@ correspondences is the fit any caller of :mod:`woolview.fitting` gets.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .core.config import RegistrationConfig, as_config
@@ -17,6 +19,10 @@ from .core.types import ImagePair, Matches
 from .features import detect_pair, match_features
 from .filtering import arap_filter, ransac_filter
 from .fitting import FIT_STAGES, RegistrationResult, fit, fit_deformation, fleece_masks, timed
+from .refine.confidence import confidence_summary, registration_confidence
+
+if TYPE_CHECKING:
+    from .refine.flow import FlowRefinement
 
 __all__ = ["OPTIONAL_STAGES", "STAGES", "RegistrationResult", "detection_scale",
            "filter_matches", "register", "run_stages"]
@@ -103,8 +109,9 @@ def register(
     before_mask, after_mask = masks
 
     if config.deform.method == "none":
-        return fit(pair, Matches.empty(), config, masks=masks, timings=timings,
-                   progress=progress, cancel=cancel)
+        result = fit(pair, Matches.empty(), config, masks=masks, timings=timings,
+                     progress=progress, cancel=cancel)
+        return _with_confidence(result, None, cancel)
 
     with timed(timings, "features", progress, cancel):
         fcfg = config.features
@@ -141,17 +148,29 @@ def register(
             added, stages["physics"] = _physics_stage(pair, correspondences, masks, config,
                                                       progress=progress, cancel=cancel)
         correspondences = Matches.concatenate([correspondences, added])
+    refinement = None
     if config.refine:
         with timed(timings, "refine", progress, cancel):
-            added, stages["refine"] = _refine_stage(pair, correspondences, masks, config,
-                                                    cancel=cancel)
-        correspondences = Matches.concatenate([correspondences, added])
+            refinement = _refine_stage(pair, correspondences, masks, config, cancel=cancel)
+        correspondences = Matches.concatenate([correspondences, refinement.matches])
+        stages["refine"] = refinement.summary()
 
     result = fit(pair, correspondences, config, masks=masks, timings=timings,
                  progress=progress, cancel=cancel)
     result.features_before, result.features_after = fb, fa
     result.putative, result.inliers = putative, inliers
     result.stages = stages
+    return _with_confidence(result, refinement, cancel)
+
+
+def _with_confidence(result: RegistrationResult, refinement: "FlowRefinement | None",
+                     cancel: CancelArg) -> RegistrationResult:
+    """Fill in ``result.confidence`` (:mod:`woolview.refine.confidence`) and its summary
+    (``stages["confidence"]``); its seconds are the timing ``confidence``."""
+    with timed(result.timings, "confidence", None, cancel):
+        result.confidence = registration_confidence(result, refinement=refinement)
+        result.stages["confidence"] = confidence_summary(
+            result.confidence, result.before_mask, result.removed, result.skirting_line)
     return result
 
 
@@ -189,7 +208,7 @@ def _physics_stage(pair: ImagePair, correspondences: Matches,
 
 def _refine_stage(pair: ImagePair, correspondences: Matches,
                   masks: tuple[np.ndarray, np.ndarray], config: RegistrationConfig, *,
-                  cancel: CancelArg) -> tuple[Matches, dict]:
+                  cancel: CancelArg) -> "FlowRefinement":
     """Refinement correspondences (:mod:`woolview.refine.flow`): the correspondences so
     far are fitted and mapped once, and the consistent optical flow between the before
     photo and the after photo warped by that map adds correspondences on kept wool.
@@ -200,6 +219,5 @@ def _refine_stage(pair: ImagePair, correspondences: Matches,
     before_mask, after_mask = masks
     interim = fit_deformation(correspondences, before_mask, config, cancel=cancel)
     map_x, map_y = interim.dense_map(pair.shape, before_mask)
-    out = flow_refinement(pair.before, pair.after, before_mask, after_mask, map_x, map_y,
-                          config=config.flow, cancel=cancel)
-    return out.matches, out.summary()
+    return flow_refinement(pair.before, pair.after, before_mask, after_mask, map_x, map_y,
+                           config=config.flow, cancel=cancel)

@@ -202,9 +202,11 @@ class SolveEngine:
                                 np.ascontiguousarray(wool.map_y[::k, ::k]))
         removed = np.ascontiguousarray(wool.removed[::k, ::k])
         seconds["warp"] = time.perf_counter() - t
+        # the run's confidence map (and its summary) belong to the run's map, not this one
         result = dataclasses.replace(
             full, correspondences=handles, deformation=deformation, map_x=wool.map_x,
             map_y=wool.map_y, removed=wool.removed, skirting_line=wool.skirting_line,
+            confidence=None, stages={k: v for k, v in full.stages.items() if k != "confidence"},
         )
         t = time.perf_counter()
         residual = self.residual(deformation, req.all_before, req.all_after)

@@ -42,6 +42,10 @@ class MarkerErrors:
     edge_distance : (N,) px or None
         Distance of each after marker to the after-fleece edge (0 outside the
         after fleece); None when no after mask was given.
+    confidence : (N,) or None
+        The registration's confidence (:mod:`woolview.refine.confidence`) at each
+        marker's before position (NaN outside its before fleece); None for methods
+        without one (peers, identity).
     """
 
     before_xy: np.ndarray
@@ -52,6 +56,7 @@ class MarkerErrors:
     removed_truth: np.ndarray
     removed_predicted: np.ndarray
     edge_distance: np.ndarray | None = None
+    confidence: np.ndarray | None = None
 
     @property
     def moved(self) -> np.ndarray:
@@ -84,13 +89,15 @@ def precision_recall(predicted: np.ndarray, truth: np.ndarray) -> tuple[float, f
 
 
 def marker_errors(map_x: np.ndarray, map_y: np.ndarray, removed: np.ndarray, gt, *,
-                  after_mask: np.ndarray | None = None) -> MarkerErrors:
+                  after_mask: np.ndarray | None = None,
+                  confidence: np.ndarray | None = None) -> MarkerErrors:
     """Compare a dense map and removed mask with marker correspondences ``gt``.
 
     ``gt`` is a :class:`woolview.markers.MarkerCorrespondences` (or anything with
     ``before_xy``, ``after_xy`` and ``removed``). With ``after_mask`` (the after
     fleece) each marker also gets its distance to the after-fleece edge, for the
-    edge-band figures.
+    edge-band figures; with ``confidence`` (the registration's per-pixel map) the
+    confidence at its before position (nearest pixel).
     """
     kept = ~np.asarray(gt.removed, bool)
     b = np.asarray(gt.before_xy, np.float64)[kept]
@@ -111,7 +118,35 @@ def marker_errors(map_x: np.ndarray, map_y: np.ndarray, removed: np.ndarray, gt,
         ax = np.clip(np.round(a[:, 0]).astype(int), 0, aw - 1)
         ay = np.clip(np.round(a[:, 1]).astype(int), 0, ah - 1)
         edge = dist[ay, ax].astype(np.float64)
-    return MarkerErrors(b, a, pred, err, np.linalg.norm(a - b, axis=1), ~kept, rem_pred, edge)
+    conf = None
+    if confidence is not None:
+        c = np.asarray(confidence, np.float32)
+        bx, by = np.round(b[:, 0]).astype(int), np.round(b[:, 1]).astype(int)
+        on = (bx >= 0) & (bx < c.shape[1]) & (by >= 0) & (by < c.shape[0])
+        conf = np.full(len(b), np.nan)
+        conf[on] = c[by[on], bx[on]]
+    return MarkerErrors(b, a, pred, err, np.linalg.norm(a - b, axis=1), ~kept, rem_pred, edge,
+                        conf)
+
+
+def confidence_split(errors: list[MarkerErrors], low: float, *, moved_only: bool = True
+                     ) -> dict[str, float]:
+    """Error of the (moved) markers where the registration's confidence is below ``low``
+    against the others: ``low_n``, ``low_median_px``, ``low_mean_px``, ``high_n``,
+    ``high_median_px``, ``high_mean_px``. Markers without a confidence (NaN, or methods
+    without one) are left out; all NaN / 0 when none has one."""
+    sel = [e for e in errors if e.confidence is not None]
+    pick = (lambda e: e.moved) if moved_only else (lambda e: np.ones(len(e.error), bool))
+    err = np.concatenate([e.error[pick(e)] for e in sel]) if sel else np.empty(0)
+    conf = np.concatenate([e.confidence[pick(e)] for e in sel]) if sel else np.empty(0)
+    ok = np.isfinite(err) & np.isfinite(conf)
+    out: dict[str, float] = {}
+    for name, part in (("low", ok & (conf < low)), ("high", ok & (conf >= low))):
+        s = error_stats(err[part])
+        out[f"{name}_n"] = s["n"]
+        out[f"{name}_median_px"] = s["median"]
+        out[f"{name}_mean_px"] = s["mean"]
+    return out
 
 
 def summarise(errors: list[MarkerErrors]) -> dict[str, float]:

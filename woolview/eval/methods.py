@@ -40,6 +40,8 @@ class MethodOutput:
     putative: int | None = None
     timings: dict[str, float] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    confidence: np.ndarray | None = None
+    """The registration's per-pixel confidence (presets only)."""
 
 
 def _parse_value(text: str) -> Any:
@@ -144,6 +146,7 @@ def run_method(
             method=spec, map_x=r.map_x, map_y=r.map_y, before_mask=r.before_mask,
             after_mask=r.after_mask, removed=r.removed, seconds=time.perf_counter() - t,
             matches=r.matches, putative=len(r.putative), timings=dict(r.timings),
+            confidence=r.confidence,
         )
     before_mask, after_mask = masks.get()
     sk = masks.config.skirting

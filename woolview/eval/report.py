@@ -18,6 +18,7 @@ from .runner import (
     Evaluation,
     ProgressFn,
     evaluate,
+    markers_csv,
     per_fleece_markdown,
     results_csv,
     summary_markdown,
@@ -28,10 +29,12 @@ OVERLAY_METHODS_MAX = 4
 
 def write_evaluation(evaluation: Evaluation, out: str | Path, *, title: str,
                      overlays: bool = True, overlay_methods: list[str] | None = None) -> dict:
-    """results.csv, summary.md, violin plots and per-pair marker overlays into ``out``."""
+    """results.csv, markers.csv (one row per scored marker), summary.md, violin plots and
+    per-pair marker overlays into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "results.csv", results_csv(evaluation))
+    atomic_write_text(out / "markers.csv", markers_csv(evaluation))
     md = summary_markdown(evaluation, title)
     if len({r.pair for r in evaluation.runs}) > 1:
         md += "\n" + per_fleece_markdown(evaluation)

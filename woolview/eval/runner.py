@@ -21,11 +21,13 @@ from ..io.dataset import DatasetPair
 from ..markers.match import MarkerCorrespondences
 from ..markers.truth import load_marker_truth
 from ..segment import edge_distance
+from ..refine.confidence import LOW_CONFIDENCE
 from .markers_error import (
     EDGE_BAND_PX,
     FAR_MOVED_PX,
     MOVED_PX,
     MarkerErrors,
+    confidence_split,
     marker_errors,
     summarise,
 )
@@ -156,7 +158,7 @@ def method_task(job: MethodJob) -> PairRun:
         n_putative=out.putative,
         n_edge_matches=None if edge is None else int(edge.sum()),
         markers=marker_errors(out.map_x, out.map_y, out.removed, job.truth,
-                              after_mask=out.after_mask),
+                              after_mask=out.after_mask, confidence=out.confidence),
         matches_before_xy=None if mt is None else mt.before_xy,
         matches_after_xy=None if mt is None else mt.after_xy,
         matches_origin=None if mt is None else mt.origin,
@@ -277,7 +279,16 @@ CSV_FIELDS = [
     "edge_n", "edge_mean_px", "edge_median_px", "edge_p90_px", "edge_moved_n",
     "edge_moved_mean_px", "edge_moved_median_px", "edge_moved_p90_px",
     "far_n", "far_mean_px", "far_median_px", "far_p90_px",
+    "moved_low_conf_n", "moved_low_conf_median_px", "moved_high_conf_n",
+    "moved_high_conf_median_px",
 ]
+"""``moved_low_conf_*`` / ``moved_high_conf_*``: the moved markers where the
+registration's confidence at the before marker is below / at least
+:data:`~woolview.refine.confidence.LOW_CONFIDENCE` (empty for methods without one)."""
+
+MARKER_CSV_FIELDS = ["pair", "method", "before_x", "before_y", "after_x", "after_y",
+                     "predicted_x", "predicted_y", "error_px", "displacement_px", "moved",
+                     "edge_distance_px", "confidence"]
 
 
 def results_csv(evaluation: Evaluation) -> str:
@@ -294,8 +305,55 @@ def results_csv(evaluation: Evaluation) -> str:
         }
         if r.markers is not None:
             row.update({k: _fmt(v) for k, v in summarise([r.markers]).items()})
+            if r.markers.confidence is not None:
+                split = confidence_split([r.markers], LOW_CONFIDENCE)
+                row.update({f"moved_{k.replace('_', '_conf_', 1)}": _fmt(v)
+                            for k, v in split.items() if k.endswith(("_n", "median_px"))})
         w.writerow(row)
     return buf.getvalue()
+
+
+def markers_csv(evaluation: Evaluation) -> str:
+    """One row per scored marker, pair and method: positions, error, true displacement,
+    distance to the after-fleece edge and the registration's confidence at the before
+    marker (empty where the method has none)."""
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(MARKER_CSV_FIELDS)
+    for r in evaluation.runs:
+        e = r.markers
+        if not r.ok or e is None:
+            continue
+        for i in range(len(e.error)):
+            edge = "" if e.edge_distance is None else _fmt(float(e.edge_distance[i]))
+            conf = "" if e.confidence is None else _fmt(float(e.confidence[i]))
+            w.writerow([r.pair, r.method, *(_fmt(float(v)) for v in (
+                *e.before_xy[i], *e.after_xy[i], *e.predicted[i], e.error[i], e.displacement[i])),
+                bool(e.moved[i]), edge, conf])
+    return buf.getvalue()
+
+
+def confidence_markdown(evaluation: Evaluation, low: float | None = None) -> list[str]:
+    """Lines comparing the moved-marker error where the registration's confidence is
+    below ``low`` (default :data:`~woolview.refine.confidence.LOW_CONFIDENCE`) with the
+    others, per method that has a confidence map; none when no method has one."""
+    low = LOW_CONFIDENCE if low is None else low
+    lines = []
+    for m in evaluation.methods:
+        errs = [r.markers for r in evaluation.by_method(m)
+                if r.ok and r.markers is not None and r.markers.confidence is not None]
+        if not errs:
+            continue
+        s = confidence_split(errs, low)
+        ratio = s["low_median_px"] / s["high_median_px"] if s["high_median_px"] else np.nan
+        lines.append(
+            f"- {m}: moved markers where the confidence < {low:g}: {s['low_n']}, median "
+            f"{_px(s['low_median_px'])} px, mean {_px(s['low_mean_px'])} px; the others: "
+            f"{s['high_n']}, median {_px(s['high_median_px'])} px, mean "
+            f"{_px(s['high_mean_px'])} px (median ratio {_px(ratio)}).")
+    if lines:
+        lines = ["### Registration confidence at the moved markers", "", *lines, ""]
+    return lines
 
 
 def _fmt(v: float) -> object:
@@ -345,7 +403,7 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
             f"{s['edge_p90_px']:.1f} | {s['edge_moved_n']} | {s['edge_moved_mean_px']:.1f} | "
             f"{s['edge_moved_median_px']:.1f} | {s['edge_moved_p90_px']:.1f} | "
             f"{far['median']:.1f} | {far['p90']:.1f} |")
-    lines += ["", *per_pair_markdown(evaluation)]
+    lines += ["", *confidence_markdown(evaluation), *per_pair_markdown(evaluation)]
     failures = [r for r in evaluation.runs if not r.ok]
     if failures:
         lines += ["", "Failures:", ""]

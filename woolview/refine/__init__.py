@@ -5,7 +5,8 @@ measures what the registration left with a dense optical flow between the before
 photo and the after photo warped onto it, and returns correspondences where the flow
 is consistent on kept wool (:mod:`woolview.refine.flow`); the pipeline fits them with
 the others. ``registration_confidence(result)`` is a per-pixel map of how sure the
-registration is (:mod:`woolview.refine.confidence`).
+registration is (:mod:`woolview.refine.confidence`), ``line_confidence`` the same
+at each vertex of the skirting line, below ``LOW_CONFIDENCE`` drawn dashed.
 """
 
 from __future__ import annotations
@@ -17,6 +18,11 @@ _LAZY = {
     "dis_flow": ".flow",
     "flow_refinement": ".flow",
     "kept_wool": ".flow",
+    "LOW_CONFIDENCE": ".confidence",
+    "confidence_map": ".confidence",
+    "confidence_summary": ".confidence",
+    "line_confidence": ".confidence",
+    "registration_confidence": ".confidence",
 }
 
 __all__ = sorted(_LAZY)

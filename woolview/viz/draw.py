@@ -8,7 +8,11 @@ import numpy as np
 from ..core.types import Matches
 
 LINE_COLOUR = (255, 230, 0)
+UNSURE_COLOUR = (255, 0, 255)
+"""Skirting-line stretches where the registration is not sure (dashed)."""
 REMOVED_TINT = (230, 40, 40)
+DASH_PX = 14.0
+"""Length of a dash (and of a gap) of an unsure stretch, full-resolution px."""
 
 
 def draw_overlay(
@@ -19,6 +23,8 @@ def draw_overlay(
     before_mask: np.ndarray | None = None,
     alpha: float = 0.45,
     thickness: int | None = None,
+    line_confidence: list[np.ndarray] | None = None,
+    low_confidence: float = 0.5,
 ) -> np.ndarray:
     """The before photo with removed wool tinted and the skirting line drawn.
 
@@ -29,6 +35,11 @@ def draw_overlay(
     lines : list of (K, 2) ``(x, y)`` polylines
     before_mask : (H, W) bool, optional
         Its outline is drawn thin in white for reference.
+    line_confidence : list of (K,) float, optional
+        The registration's confidence at each vertex of each line
+        (:func:`woolview.refine.line_confidence`): stretches below ``low_confidence``
+        are drawn dashed in :data:`UNSURE_COLOUR`, with a legend, so that a wool
+        handler checks them by eye.
     """
     out = before.copy()
     if removed.any():
@@ -41,11 +52,83 @@ def draw_overlay(
                                  cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(out, cs, -1, (255, 255, 255), 1, cv2.LINE_AA)
     shift = 4
-    for line in lines:
+    unsure_drawn = False
+    for i, line in enumerate(lines):
         pts = np.round(line * (1 << shift)).astype(np.int32).reshape(-1, 1, 2)
         cv2.polylines(out, [pts], False, (0, 0, 0), thickness + 2, cv2.LINE_AA, shift)
-        cv2.polylines(out, [pts], False, LINE_COLOUR, thickness, cv2.LINE_AA, shift)
+        if line_confidence is None or len(line) < 2:
+            cv2.polylines(out, [pts], False, LINE_COLOUR, thickness, cv2.LINE_AA, shift)
+            continue
+        unsure = np.asarray(line_confidence[i]) < low_confidence
+        for run, dashed in _stretches(unsure):
+            if run.stop - run.start < 2:  # the last vertex alone: its segment is drawn
+                continue
+            seg = line[run]
+            if dashed:
+                unsure_drawn = True
+                for dash in _dashes(seg, DASH_PX):
+                    dp = np.round(dash * (1 << shift)).astype(np.int32).reshape(-1, 1, 2)
+                    cv2.polylines(out, [dp], False, UNSURE_COLOUR, thickness, cv2.LINE_AA, shift)
+            else:
+                sp = np.round(seg * (1 << shift)).astype(np.int32).reshape(-1, 1, 2)
+                cv2.polylines(out, [sp], False, LINE_COLOUR, thickness, cv2.LINE_AA, shift)
+    if unsure_drawn:
+        _legend(out, f"dashed: registration unsure (confidence < {low_confidence:g}), check by eye")
     return out
+
+
+def _stretches(flags: np.ndarray) -> list[tuple[slice, bool]]:
+    """Runs of equal flags as slices that share their end vertex with the next run."""
+    n = len(flags)
+    edges = np.flatnonzero(np.diff(flags.astype(np.int8))) + 1
+    bounds = [0, *edges.tolist(), n]
+    return [(slice(a, min(b + 1, n)), bool(flags[a])) for a, b in zip(bounds[:-1], bounds[1:])
+            if b > a]
+
+
+def _dashes(seg: np.ndarray, dash: float) -> list[np.ndarray]:
+    """Every other ``dash``-long piece of a polyline, cut by arc length (a piece may end
+    between two vertices: skirting lines have long straight segments)."""
+    seg = np.asarray(seg, np.float64)
+    d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(seg, axis=0), axis=1))])
+    if d[-1] <= dash:
+        return [seg]
+    out = []
+    for start in np.arange(0.0, d[-1], 2.0 * dash):
+        stop = min(start + dash, d[-1])
+        inner = (d > start) & (d < stop)
+        at = np.concatenate([[start], d[inner], [stop]])
+        piece = np.column_stack([np.interp(at, d, seg[:, 0]), np.interp(at, d, seg[:, 1])])
+        out.append(piece)
+    return out
+
+
+def _legend(image: np.ndarray, text: str) -> None:
+    h, w = image.shape[:2]
+    size = max(0.5, w / 2600)
+    y = h - int(14 * size) - 4
+    for colour, t in (((0, 0, 0), 4), (UNSURE_COLOUR, 2)):
+        cv2.putText(image, text, (10, y), cv2.FONT_HERSHEY_SIMPLEX, size, colour, t, cv2.LINE_AA)
+
+
+def draw_confidence(before: np.ndarray, confidence: np.ndarray, *, alpha: float = 0.6
+                    ) -> np.ndarray:
+    """The before photo tinted by the registration's confidence: red (0) through
+    yellow to green (1) on the fleece, the background darkened.
+
+    Parameters
+    ----------
+    before : (H, W, 3) uint8 RGB
+    confidence : (H, W) float in [0, 1], NaN outside the before fleece
+    """
+    conf = np.asarray(confidence, np.float32)
+    on = np.isfinite(conf)
+    c = np.clip(np.nan_to_num(conf, nan=0.0), 0.0, 1.0)
+    colour = np.dstack([np.clip(2.0 * (1.0 - c), 0, 1), np.clip(2.0 * c, 0, 1),
+                        np.zeros_like(c)]) * 255.0
+    out = (before.astype(np.float32) * 0.35)
+    out[on] = before[on] * (1 - alpha) + colour[on] * alpha
+    return np.clip(out, 0, 255).astype(np.uint8)
 
 
 def draw_matches(

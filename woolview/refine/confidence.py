@@ -1,0 +1,247 @@
+"""How sure the registration is, per before pixel.
+
+Three things a registration knows about itself make a confidence in [0, 1]:
+
+* **support**: how far the pixel is from the nearest correspondence (with a weight
+  above 0). Far from every correspondence the map is the deformation model's
+  guess: ``exp(-(d / SUPPORT_PX)^2)``;
+* **agreement**: how well the correspondences near the pixel agree with the map
+  fitted to all of them. The fit residual ``|map(before) - after|`` of each
+  correspondence, averaged with a Gaussian of ``RESIDUAL_RADIUS_PX`` around the
+  pixel (correspondences that disagree with their neighbours, a fold or a slid
+  flap the model could not follow): ``exp(-r / RESIDUAL_PX)``;
+* **photometric consistency** (when the refinement ran): the forward-backward
+  disagreement of the optical flow between the before photo and the warped after
+  photo, averaged alike: ``exp(-(e / FLOW_PX)^2)``. Removed wool and the fleece's
+  edge band have no flow measurement and keep the other two terms.
+
+The confidence is their product, NaN outside the before fleece. Removed wool has no
+correspondence (it is not in the after photo), so it is unsure by construction.
+
+Measured on the 15 shared pairs (dense preset, each fleece's dense classifier trained
+without it; the constants above were set by hand, not tuned on these pairs), with
+``woolview eval ../shared/fleece_dataset -o OUT --methods dense --held-out-models
+lofo/dense_mlp.npz`` (``summary.md``, "Registration confidence at the moved markers";
+per marker in ``markers.csv``): of the 331 moved markers (> 20 px) the 156 where the
+confidence is below :data:`LOW_CONFIDENCE` have a median error of 12.9 px (mean 20.0),
+the other 175 7.2 px (mean 8.0): 1.8 times. Over all 825 markers: 177 below, median
+12.7 px, against 5.5 px. The registration is least sure at the skirting line itself:
+the dense correspondences stop short of the tear, and the flow there disagrees (the
+wool tore and changed its look), so 89-100 % of the line (median 98 % per pair) is
+below :data:`LOW_CONFIDENCE` and drawn dashed, while 6-40 % of the kept wool is (median
+15 %). The 41 markers within 50 px of the line do have a median error of 12.1 px (95 %
+of them below :data:`LOW_CONFIDENCE`), against 6.1 px for the others: the dashes are
+right, but they do not single out stretches of the line yet.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+
+from ..core.types import Matches
+
+if TYPE_CHECKING:
+    from ..fitting import RegistrationResult
+    from .flow import FlowRefinement
+
+__all__ = ["FLOW_PX", "LINE_RADIUS_PX", "LOW_CONFIDENCE", "RESIDUAL_PX", "RESIDUAL_RADIUS_PX", "SUPPORT_PX",
+           "confidence_map", "confidence_summary", "line_confidence", "registration_confidence"]
+
+SUPPORT_PX = 40.0
+"""Distance to the nearest correspondence at which the support falls to 1/e."""
+RESIDUAL_PX = 4.0
+"""Local mean fit residual at which the agreement falls to 1/e, px."""
+RESIDUAL_RADIUS_PX = 24.0
+"""Gaussian radius (sigma) over which residuals and flow disagreement are averaged, px."""
+FLOW_PX = 1.5
+"""Local mean forward-backward flow disagreement at which the consistency falls to 1/e, px."""
+LINE_RADIUS_PX = 16.0
+"""A skirting-line vertex takes the mean confidence of the kept wool this close to it."""
+LOW_CONFIDENCE = 0.5
+"""Below this the registration is not sure: the overlay draws such skirting-line
+stretches apart and the app can flag them."""
+
+_WORK = 4
+"""The terms are computed every ``_WORK``-th pixel and interpolated (they vary over
+tens of pixels)."""
+
+
+def _smooth_mean(values: np.ndarray, weights: np.ndarray, sigma: float) -> np.ndarray:
+    """Normalised Gaussian convolution: the local weighted mean of ``values``."""
+    num = cv2.GaussianBlur((values * weights).astype(np.float32), (0, 0), sigma)
+    den = cv2.GaussianBlur(weights.astype(np.float32), (0, 0), sigma)
+    return num / np.maximum(den, 1e-6), den
+
+
+def confidence_map(
+    before_mask: np.ndarray,
+    map_x: np.ndarray,
+    map_y: np.ndarray,
+    correspondences: Matches,
+    *,
+    weights: np.ndarray | None = None,
+    disagreement: np.ndarray | None = None,
+) -> np.ndarray:
+    """Per-pixel confidence of a registration (see the module docstring).
+
+    Parameters
+    ----------
+    before_mask : (H, W) bool
+    map_x, map_y : (H, W) float32
+        The registration's before -> after map (NaN outside the before fleece).
+    correspondences : Matches
+        What the deformation was fitted to.
+    weights : (N,), optional
+        Each correspondence's effective weight (rows at 0 are left out); default
+        the rows' own weights.
+    disagreement : (h, w) float32, optional
+        Forward-backward flow disagreement in full-resolution px, NaN where not
+        measured, at the full or any reduced resolution
+        (:attr:`FlowRefinement.disagreement`).
+
+    Returns
+    -------
+    (H, W) float32
+        In [0, 1]; NaN outside the before fleece.
+    """
+    before_mask = np.asarray(before_mask, bool)
+    h, w = before_mask.shape
+    k = _WORK
+    hs, ws = -(-h // k), -(-w // k)
+    wts = correspondences.weight if weights is None else np.asarray(weights, np.float64)
+    use = wts > 0
+    pts = correspondences.before_xy[use]
+    res = _residuals(map_x, map_y, pts, correspondences.after_xy[use])
+
+    # support: distance to the nearest correspondence, on the coarse grid
+    seeds = np.full((hs, ws), 255, np.uint8)
+    # coarse cell i covers full pixels [i k, (i + 1) k): the upsampling below puts its
+    # value at the cell's centre
+    cells = np.clip(np.floor(pts / k).astype(np.int64), 0, [ws - 1, hs - 1]) if len(pts) else (
+        np.zeros((0, 2), np.int64))
+    seeds[cells[:, 1], cells[:, 0]] = 0
+    if len(pts):
+        dist = cv2.distanceTransform(seeds, cv2.DIST_L2, 5) * k
+    else:
+        dist = np.full((hs, ws), np.inf, np.float32)
+    conf = np.exp(-((dist / SUPPORT_PX) ** 2))
+
+    # agreement: local mean residual of the correspondences
+    ok = np.isfinite(res)
+    if ok.any():
+        acc_r = np.zeros((hs, ws), np.float32)
+        acc_w = np.zeros((hs, ws), np.float32)
+        np.add.at(acc_r, (cells[ok, 1], cells[ok, 0]), res[ok])
+        np.add.at(acc_w, (cells[ok, 1], cells[ok, 0]), 1.0)
+        mean_r, den = _smooth_mean(acc_r / np.maximum(acc_w, 1e-6), acc_w, RESIDUAL_RADIUS_PX / k)
+        conf = conf * np.where(den > 1e-4, np.exp(-mean_r / RESIDUAL_PX), 1.0)
+
+    # photometric consistency, where the flow measured it
+    if disagreement is not None:
+        d = np.asarray(disagreement, np.float32)
+        if d.shape != (hs, ws):
+            finite = np.isfinite(d)
+            d = cv2.resize(np.where(finite, d, 0.0).astype(np.float32), (ws, hs),
+                           interpolation=cv2.INTER_AREA)
+            m = cv2.resize(finite.astype(np.float32), (ws, hs), interpolation=cv2.INTER_AREA)
+            d = np.where(m > 0.5, d / np.maximum(m, 1e-6), np.nan)
+        measured = np.isfinite(d).astype(np.float32)
+        mean_e, den = _smooth_mean(np.nan_to_num(d, nan=0.0), measured, RESIDUAL_RADIUS_PX / k)
+        conf = conf * np.where(den > 0.2, np.exp(-((mean_e / FLOW_PX) ** 2)), 1.0)
+
+    full = cv2.resize(conf.astype(np.float32), (ws * k, hs * k), interpolation=cv2.INTER_LINEAR)
+    full = full[:h, :w]
+    return np.where(before_mask, np.clip(full, 0.0, 1.0), np.nan).astype(np.float32)
+
+
+def _residuals(map_x: np.ndarray, map_y: np.ndarray, before_xy: np.ndarray,
+               after_xy: np.ndarray) -> np.ndarray:
+    """``|map(before) - after|`` per correspondence (bilinear; NaN off the map)."""
+    if len(before_xy) == 0:
+        return np.zeros(0)
+    pts = np.asarray(before_xy, np.float32).reshape(-1, 1, 2)
+    got = np.column_stack([
+        cv2.remap(np.asarray(m, np.float32), pts[..., 0], pts[..., 1], cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).ravel()
+        for m in (map_x, map_y)])
+    return np.linalg.norm(got - after_xy, axis=1)
+
+
+def registration_confidence(result: "RegistrationResult", *,
+                            refinement: "FlowRefinement | None" = None) -> np.ndarray:
+    """:func:`confidence_map` of a registration result.
+
+    Parameters
+    ----------
+    result : RegistrationResult
+        Its map, fleece mask and correspondences (with their effective weights).
+    refinement : FlowRefinement, optional
+        The photometric refinement of the same registration, for the consistency term.
+    """
+    from ..fitting import correspondence_weights
+
+    return confidence_map(
+        result.before_mask, result.map_x, result.map_y, result.correspondences,
+        weights=correspondence_weights(result.correspondences, result.config),
+        disagreement=None if refinement is None else refinement.disagreement)
+
+
+def line_confidence(confidence: np.ndarray, lines: list[np.ndarray], *,
+                    removed: np.ndarray | None = None, radius: float = LINE_RADIUS_PX
+                    ) -> list[np.ndarray]:
+    """The confidence at every vertex of each skirting-line polyline.
+
+    The line is where kept wool meets removed wool, and removed wool has no
+    correspondence at all (it is not in the after photo), so the confidence right on
+    the line says little about where the line is. What places it is the kept wool
+    beside it: each vertex gets the mean confidence of the kept wool (not in
+    ``removed``) within ``radius`` px; 0 where there is none.
+
+    Parameters
+    ----------
+    confidence : (H, W) float, NaN outside the before fleece
+    lines : list of (K, 2) ``(x, y)`` polylines
+    removed : (H, W) bool, optional
+    radius : float, px
+    """
+    h, w = confidence.shape
+    conf = np.asarray(confidence, np.float32)
+    kept = np.isfinite(conf)
+    if removed is not None:
+        kept &= ~np.asarray(removed, bool)
+    r = max(1, int(round(radius)))
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)).astype(np.float32)
+    num = cv2.filter2D(np.where(kept, conf, 0.0).astype(np.float32), -1, disk,
+                       borderType=cv2.BORDER_CONSTANT)
+    den = cv2.filter2D(kept.astype(np.float32), -1, disk, borderType=cv2.BORDER_CONSTANT)
+    local = np.where(den > 0.5, num / np.maximum(den, 1e-6), 0.0)
+    out = []
+    for line in lines:
+        xy = np.clip(np.rint(np.asarray(line)).astype(np.int64), 0, [w - 1, h - 1])
+        out.append(local[xy[:, 1], xy[:, 0]].astype(np.float32))
+    return out
+
+
+def confidence_summary(confidence: np.ndarray, before_mask: np.ndarray, removed: np.ndarray,
+                       lines: list[np.ndarray], low: float = LOW_CONFIDENCE) -> dict:
+    """Figures of a confidence map for ``report.json``: the median over the fleece, the
+    share of kept wool and of the skirting line (:func:`line_confidence`) below ``low``."""
+    before_mask = np.asarray(before_mask, bool)
+    removed = np.asarray(removed, bool)
+    conf = np.nan_to_num(confidence[before_mask], nan=0.0)
+    kept = np.nan_to_num(confidence[before_mask & ~removed], nan=0.0)
+    parts = line_confidence(confidence, lines, removed=removed)
+    on_line = np.concatenate(parts) if parts else np.zeros(0, np.float32)
+
+    def share(v: np.ndarray) -> float:
+        return round(float(np.mean(v < low)), 4) if v.size else 0.0
+
+    return {
+        "median": round(float(np.median(conf)), 4) if conf.size else 0.0,
+        "low": low,
+        "kept_low_fraction": share(kept),
+        "skirting_line_low_fraction": share(on_line),
+    }
