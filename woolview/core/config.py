@@ -318,6 +318,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "deform.method": "arap",
         "densify": True,
         "simulate": True,
+        "refine": True,
     },
 }
 """Named thesis variants: ``rigid`` = SIFT + RANSAC + affine; ``sparse`` = SIFT +
