@@ -273,3 +273,24 @@ def test_eval_on_one_worker_equals_the_serial_run(synthetic_dataset):
         np.testing.assert_array_equal(gt.before_xy, spread.ground_truth[name].before_xy)
     assert len(labels) == len(pairs) * len(methods) + 1 and labels[-1] == "done"
     assert os.getpid() not in pids
+
+
+def test_workers_per_gpu_binds_several_workers_to_each_gpu(monkeypatch):
+    """make_executor(workers_per_gpu=2) on a machine showing one GPU: two workers bound
+    to it, both offering GPU=1, so two GPU tasks share it at a time."""
+    from woolview.executor import make_executor
+
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "0")
+    with make_executor(workers_per_gpu=2) as ex:
+        assert "2 bound to a GPU each" in ex.describe()
+        spans = [r for _, r in ex.map_unordered(device_span, [0.5] * 2, resources={"GPU": 1})]
+        assert {dev for dev, _, _ in spans} == {"0"}
+        (s0, e0), (s1, e1) = sorted((s, e) for _, s, e in spans)
+        assert s1 < e0  # ran at the same time
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "")
+    with pytest.raises(ExecutorError, match="needs a GPU"):
+        make_executor(workers_per_gpu=2)
+    with pytest.raises(ExecutorError, match="neither"):
+        make_executor(0, workers_per_gpu=2)
+    with pytest.raises(ExecutorError, match="1 or more"):
+        make_executor(workers_per_gpu=0)

@@ -20,7 +20,6 @@ from typing import NoReturn, Optional
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from .core.errors import WoolviewError
 
@@ -35,31 +34,39 @@ out_console = Console(soft_wrap=True, highlight=False)
 
 
 class _StageProgress:
-    """A rich progress bar fed by the pipeline's ``progress(stage, fraction)``."""
+    """A rich progress bar fed by the pipeline's ``progress(stage, fraction)``; nothing
+    (and no ``rich.progress`` import) when not ``enabled`` (``-q``)."""
 
     def __init__(self, enabled: bool) -> None:
-        self.bar = Progress(
-            TextColumn("{task.description:<10}"),
-            BarColumn(),
-            TextColumn("{task.percentage:>3.0f}%"),
-            TimeElapsedColumn(),
-            console=console,
-            disable=not enabled,
-            transient=False,
-        )
+        self.bar = None
+        if enabled:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self.bar = Progress(
+                TextColumn("{task.description:<10}"),
+                BarColumn(),
+                TextColumn("{task.percentage:>3.0f}%"),
+                TimeElapsedColumn(),
+                console=console,
+                transient=False,
+            )
         self.tasks: dict[str, int] = {}
 
     def __call__(self, stage: str, fraction: float) -> None:
+        if self.bar is None:
+            return
         if stage not in self.tasks:
             self.tasks[stage] = self.bar.add_task(stage, total=1.0)
         self.bar.update(self.tasks[stage], completed=fraction)
 
     def __enter__(self) -> "_StageProgress":
-        self.bar.__enter__()
+        if self.bar is not None:
+            self.bar.__enter__()
         return self
 
     def __exit__(self, *exc) -> None:
-        self.bar.__exit__(*exc)
+        if self.bar is not None:
+            self.bar.__exit__(*exc)
 
 
 EXIT_BAD_INPUT = 2
@@ -144,6 +151,21 @@ def _run(pair, cfg, out: Path, quiet: bool, extra_report: dict | None = None):
     return result, paths
 
 
+def _import_register_modules() -> None:
+    from . import outputs, pipeline  # noqa: F401
+
+
+def _load_filter_kernels() -> None:
+    """:func:`woolview.filtering.arap.load_kernels`, on a helper thread: a failure here
+    is left for the real filter to meet."""
+    try:
+        from .filtering.arap import load_kernels
+
+        load_kernels()
+    except Exception:
+        pass
+
+
 def _output_folder(out: Path, inputs: tuple[Path, ...] = ()):
     """The output folder checked before any work (see :func:`woolview.outputs.claimed_output_dir`)."""
     from .outputs import claimed_output_dir
@@ -168,12 +190,22 @@ def register(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
 ) -> None:
     """Register AFTER onto BEFORE and write the skirting line, maps and pictures to OUT."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from .io.images import load_pair
 
-    cfg = _build_config(preset_name, detector, filter_, deform, config_file, seed)
-    with _output_folder(out, inputs=(before, after)):
-        pair = load_pair(before, after)
-        result, paths = _run(pair, cfg, out, quiet)
+    with ThreadPoolExecutor(max_workers=1) as helper:
+        # The photos are decoded (OpenCV, without the GIL) while this thread imports
+        # the configuration, the stages and the outputs; then the helper loads the
+        # filter's compiled loops while the registration segments and detects.
+        loading = helper.submit(load_pair, before, after)
+        cfg = _build_config(preset_name, detector, filter_, deform, config_file, seed)
+        _import_register_modules()
+        if cfg.deform.method != "none" and cfg.filter.method == "arap":
+            helper.submit(_load_filter_kernels)
+        with _output_folder(out, inputs=(before, after)):
+            pair = loading.result()
+            result, paths = _run(pair, cfg, out, quiet)
     s = result.summary()
     c = s["counts"]
     dense = f" + {c['dense_matches']} dense" if c.get("dense_matches") else ""
@@ -318,6 +350,9 @@ def fit_material_(
         "at a time; default: sized to the machine)"),
     scheduler: Optional[str] = typer.Option(
         None, "--scheduler", help="address of a running Dask scheduler instead of a local cluster"),
+    workers_per_gpu: int = typer.Option(
+        1, "--workers-per-gpu", help="with --device cuda: local workers bound to each GPU, "
+        "so that this many candidates share a GPU at a time (default: one per GPU)"),
     best_frames: int = typer.Option(10, "--best-frames", help="frames of the best candidate's "
                                     "simulation (0: do not write it)"),
     prepare_only: bool = typer.Option(
@@ -440,9 +475,11 @@ def fit_material_(
                           f"{terms}  {values}  [{rec['seconds']:.1f} s]")
 
     with _executor(workers, 1, scheduler, None, max_workers=popsize * len(case_paths),
-                   quiet=quiet) as executor:
+                   workers_per_gpu=workers_per_gpu, quiet=quiet) as executor:
         where = executor.describe()
         t1 = time.perf_counter()
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
         bar = Progress(TextColumn("{task.description:<10}"), BarColumn(),
                        TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
                        console=console, disable=quiet)
@@ -569,6 +606,8 @@ def eval_(
     found = _complete_pairs(
         _select_pairs(discover_dataset(dataset, include_incomplete=True), pairs, dataset),
         dataset)
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
     bar = Progress(TextColumn("{task.description:<40}"), BarColumn(),
                    TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
                    console=console, disable=quiet)
@@ -597,14 +636,15 @@ def eval_(
 @contextmanager
 def _executor(workers: Optional[int], threads_per_worker: int, scheduler: Optional[str],
               memory_limit: Optional[str], *, max_workers: int, task_bytes: int = 0,
-              quiet: bool = False) -> Iterator[object]:
+              workers_per_gpu: int = 1, quiet: bool = False) -> Iterator[object]:
     """The executor the options ask for (:func:`woolview.executor.make_executor`), said
     where it runs and its dashboard, and closed after the command."""
     from .executor import make_executor
 
     executor = make_executor(workers, threads_per_worker=threads_per_worker,
                              scheduler=scheduler, memory_limit=memory_limit,
-                             task_bytes=task_bytes, max_workers=max_workers)
+                             task_bytes=task_bytes, max_workers=max_workers,
+                             workers_per_gpu=workers_per_gpu)
     with executor:
         if not quiet:
             where = "in" if executor.in_process else "on"
@@ -641,7 +681,14 @@ def batch(
 ) -> None:
     """Register every pair of a dataset or list: a register folder per pair, batch.csv and
     batch_summary.json in OUT."""
-    from rich.progress import MofNCompleteColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     from .batch import BATCH_CSV, BATCH_SUMMARY, PAIR_MEMORY_BYTES, pairs_from_source, run_batch
 

@@ -308,7 +308,8 @@ class DaskExecutor(Executor):
     task_bytes : peak memory of one task, for the default worker count
     gpus : ``CUDA_VISIBLE_DEVICES`` entries to bind local workers to, one each
         (default :func:`visible_gpus`); those workers offer the resource ``GPU=1``
-        and the others see no GPU
+        and the others see no GPU. An entry may repeat: ``["0", "0"]`` binds two
+        workers to GPU 0, so two GPU tasks share it at a time
     allowed_failures : worker deaths a task may cause before it fails with
         ``KilledWorker`` (local cluster; default Dask's 3)
     worker_saturation : tasks a local worker is handed per thread before one ends
@@ -595,6 +596,7 @@ def make_executor(
     memory_limit: int | str | None = None,
     task_bytes: int = 0,
     max_workers: int | None = None,
+    workers_per_gpu: int = 1,
 ) -> Executor:
     """The executor a command line asks for.
 
@@ -605,6 +607,9 @@ def make_executor(
     threads_per_worker, memory_limit, task_bytes : see :class:`DaskExecutor`
     scheduler : address of an existing cluster (then ``workers`` must be None)
     max_workers : cap of the default size (e.g. the number of tasks)
+    workers_per_gpu : local workers bound to each visible GPU (:func:`visible_gpus`);
+        above 1, GPU tasks share each GPU that many at a time (a small simulation
+        leaves most of a GPU idle). The default size is then one worker per binding.
 
     Raises
     ------
@@ -619,11 +624,23 @@ def make_executor(
             raise ExecutorError("give either --workers (a local cluster) or --scheduler "
                                 "(an existing one), not both")
         return DaskExecutor(scheduler=scheduler)
+    if workers_per_gpu < 1:
+        raise ExecutorError(f"--workers-per-gpu must be 1 or more, not {workers_per_gpu}")
+    if workers_per_gpu > 1 and (scheduler or workers == 0):
+        raise ExecutorError("--workers-per-gpu sets up a local cluster; it goes with neither "
+                            "--scheduler nor --workers 0")
     if workers == 0:
         return SerialExecutor()
+    gpus = None
+    if workers_per_gpu > 1:
+        gpus = [g for g in visible_gpus() for _ in range(workers_per_gpu)]
+        if not gpus:
+            raise ExecutorError("--workers-per-gpu needs a GPU, and this machine shows none")
+        if workers is None:
+            workers = len(gpus)
     if workers is None:
         workers = default_worker_count(threads_per_worker, task_bytes=task_bytes)
         if max_workers is not None:
             workers = max(1, min(workers, max_workers))
     return DaskExecutor(n_workers=workers, threads_per_worker=threads_per_worker,
-                        memory_limit=memory_limit, task_bytes=task_bytes)
+                        memory_limit=memory_limit, task_bytes=task_bytes, gpus=gpus)
