@@ -36,8 +36,6 @@ from .deform import (
     IdentityDeformation,
     fit_affine,
     fit_arap,
-    fit_embedded_deformation,
-    fit_tps,
 )
 from .segment import segment_fleece
 from .skirting import line_length, removed_mask, skirting_line, warp_to_before
@@ -249,8 +247,12 @@ def fit_deformation(
     if dc.method in ("rigid", "similarity", "affine"):
         return fit_affine(p, q, kind=dc.method, weights=w)
     if dc.method == "tps":
+        from .deform.tps import fit_tps  # scipy.interpolate: imported when used
+
         return fit_tps(p, q, smoothing=dc.tps_smoothing, weights=w, seed=config.seed)
     if dc.method == "ed":
+        from .deform.embedded import fit_embedded_deformation
+
         return fit_embedded_deformation(
             p, q, mask=before_mask, node_spacing=dc.ed_node_spacing, w_rot=dc.ed_w_rot,
             w_reg=dc.ed_w_reg, weights=w, iterations=iterations, progress=progress,

@@ -1,11 +1,24 @@
-"""Deformation models: each is fitted from matches and evaluable anywhere."""
+"""Deformation models: each is fitted from matches and evaluable anywhere.
 
+Thin-plate splines (:mod:`.tps`, scipy.interpolate) and Embedded Deformation
+(:mod:`.embedded`) are imported on first use: the presets fit ARAP or an affine
+model, and ``scipy.interpolate`` alone takes ~0.07 s to import.
+"""
+
+from __future__ import annotations
+
+from .._lazy import lazy_getattr
 from .affine import AffineDeformation, fit_affine
 from .arap import ARAPDeformation, ARAPSolver, build_arap_solver, fit_arap
 from .base import Deformation, IdentityDeformation
-from .embedded import EmbeddedDeformation, fit_embedded_deformation
 from .mesh import GridMesh, grid_mesh
-from .tps import TPSDeformation, fit_tps
+
+_LAZY = {
+    "EmbeddedDeformation": ".embedded",
+    "fit_embedded_deformation": ".embedded",
+    "TPSDeformation": ".tps",
+    "fit_tps": ".tps",
+}
 
 __all__ = [
     "ARAPDeformation",
@@ -23,3 +36,5 @@ __all__ = [
     "fit_tps",
     "grid_mesh",
 ]
+
+__getattr__ = lazy_getattr(__name__, _LAZY)

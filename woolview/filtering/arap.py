@@ -508,3 +508,15 @@ def _candidates(f1: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray, boo
     ncand = valid.sum(axis=1).astype(np.int64)
     cand = np.where(np.arange(q) < ncand[:, None], cand, -1)
     return np.ascontiguousarray(cand), ncand, False
+
+
+def load_kernels() -> None:
+    """Load the compiled pruning loops now (from numba's on-disk cache; compiled and
+    cached on a first run): a fresh process pays about 0.2 s for it at its first
+    filter, which a caller with other work under way can spend on another thread
+    beforehand. Filters a small made-up set of matches with one outlier."""
+    grid = np.stack(np.meshgrid(np.arange(6.0), np.arange(6.0)), axis=-1).reshape(-1, 2)
+    before = grid * 10.0
+    after = before.copy()
+    after[14] += (25.0, -15.0)
+    arap_filter(before, after)
