@@ -119,6 +119,22 @@ def test_flow_disagreement_lowers_it_only_where_measured(sample):
     y, x = deep[len(deep) // 2]
     assert conf[y, x] == pytest.approx(base[y, x], abs=0.05)
 
+    # along removed wool the flow disagrees whatever the map (the after photo has no wool
+    # there): given the removed mask, that band is not used
+    import cv2
+
+    from woolview.refine.confidence import FLOW_EDGE_PX
+
+    near = cv2.distanceTransform((~sample.removed).astype(np.uint8), cv2.DIST_L2, 5)
+    band = (near > 0) & (near < 25)
+    edge = np.where(band[::2, ::2], 20.0, half).astype(np.float32)
+    hit = confidence_map(sample.before_mask, sample.map_x, sample.map_y, m, disagreement=edge)
+    spared = confidence_map(sample.before_mask, sample.map_x, sample.map_y, m,
+                            disagreement=edge, removed=sample.removed)
+    ring = band & sample.before_mask & (near > 8)
+    assert np.median(hit[ring]) < 0.1 and np.median(spared[ring]) > 0.8 and FLOW_EDGE_PX > 25
+    np.testing.assert_allclose(spared[c[1], c[0]], conf[c[1], c[0]], atol=0.02)
+
 
 def test_line_confidence_per_vertex():
     h, w = 200, 300
@@ -189,6 +205,10 @@ def test_draw_confidence_colours():
     r, g = img[..., 0].astype(int), img[..., 1].astype(int)
     assert (r[:, 10:20] > 150).all() and (g[:, 10:20] < 60).all()  # red: unsure
     assert (g[:, 20:] > 150).all() and (r[:, 20:] < 60).all()  # green: sure
+    removed = np.zeros((10, 30), bool)
+    removed[:, 10:20] = True  # unsure by construction: drawn as the background
+    img = draw_confidence(before, conf, removed=removed)
+    assert (img[:, :20] == 35).all() and (img[:, 20:, 1] > 150).all()
 
 
 @pytest.fixture(scope="module")

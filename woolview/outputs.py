@@ -305,7 +305,7 @@ def save_result(
         "removed": lambda: atomic_write_bytes(paths["removed"], _png_bytes(
             result.removed.astype(np.uint8) * 255)),
         "confidence": lambda: atomic_write_bytes(paths["confidence"], _png_bytes(
-            draw_confidence(pair.before, result.confidence))),
+            draw_confidence(pair.before, result.confidence, removed=result.removed))),
     }
     with ThreadPoolExecutor(max_workers=2) as pool:
         for f in [pool.submit(job) for job in jobs.values()]:

@@ -13,25 +13,30 @@ Three things a registration knows about itself make a confidence in [0, 1]:
 * **photometric consistency** (when the refinement ran): the forward-backward
   disagreement of the optical flow between the before photo and the warped after
   photo, averaged alike: ``exp(-(e / FLOW_PX)^2)``. Removed wool and the fleece's
-  edge band have no flow measurement and keep the other two terms.
+  edge band have no flow measurement and keep the other two terms, and so does kept
+  wool within :data:`FLOW_EDGE_PX` of removed wool: the after photo has no wool
+  there, so the flow's patches that straddle the skirting line disagree whatever the
+  map (on generated pairs warped by their exact map the disagreement is 5-30 px within
+  20 px of removed wool and at the interior's 0.03 px from 40 px on).
 
 The confidence is their product, NaN outside the before fleece. Removed wool has no
 correspondence (it is not in the after photo), so it is unsure by construction.
 
 Measured on the 15 shared pairs (dense preset, each fleece's dense classifier trained
-without it; the constants above were set by hand, not tuned on these pairs), with
-``woolview eval ../shared/fleece_dataset -o OUT --methods dense --held-out-models
-lofo/dense_mlp.npz`` (``summary.md``, "Registration confidence at the moved markers";
-per marker in ``markers.csv``): of the 331 moved markers (> 20 px) the 156 where the
-confidence is below :data:`LOW_CONFIDENCE` have a median error of 12.9 px (mean 20.0),
-the other 175 7.2 px (mean 8.0): 1.8 times. Over all 825 markers: 177 below, median
-12.7 px, against 5.5 px. The registration is least sure at the skirting line itself:
-the dense correspondences stop short of the tear, and the flow there disagrees (the
-wool tore and changed its look), so 89-100 % of the line (median 98 % per pair) is
-below :data:`LOW_CONFIDENCE` and drawn dashed, while 6-40 % of the kept wool is (median
-15 %). The 41 markers within 50 px of the line do have a median error of 12.1 px (95 %
-of them below :data:`LOW_CONFIDENCE`), against 6.1 px for the others: the dashes are
-right, but they do not single out stretches of the line yet.
+without it; the constants above were set by hand, and :data:`FLOW_EDGE_PX` on
+generated pairs, none tuned on these pairs), with ``woolview eval
+../shared/fleece_dataset -o OUT --methods dense --held-out-models lofo/dense_mlp.npz``
+(``summary.md``, "Registration confidence at the moved markers"; per marker in
+``markers.csv``): of the 331 moved markers (> 20 px) the 145 where the confidence is
+below :data:`LOW_CONFIDENCE` have a median error of 12.9 px (mean 20.4), the other 186
+7.3 px (mean 8.4): 1.8 times. Over all 825 markers: 163 below, median 12.7 px, against
+662 at 5.6 px. The registration is least sure at the skirting line itself, where the
+dense correspondences stop short of the tear: 60-100 % of the line (median 83 % per
+pair) is below :data:`LOW_CONFIDENCE` and drawn dashed, against 4-40 % of the kept wool
+(median 14 %). The 41 markers within 50 px of the line do have a median error of
+12.1 px against 6.1 px for the others (the 30 of them below :data:`LOW_CONFIDENCE`
+12.2 px, the 11 above 9.8 px): the dashes are right to warn, but on these photos they
+cover most of the line rather than single out its worst stretches.
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ if TYPE_CHECKING:
     from ..fitting import RegistrationResult
     from .flow import FlowRefinement
 
-__all__ = ["FLOW_PX", "LINE_RADIUS_PX", "LOW_CONFIDENCE", "RESIDUAL_PX", "RESIDUAL_RADIUS_PX", "SUPPORT_PX",
+__all__ = ["FLOW_EDGE_PX", "FLOW_PX", "LINE_RADIUS_PX", "LOW_CONFIDENCE", "RESIDUAL_PX", "RESIDUAL_RADIUS_PX", "SUPPORT_PX",
            "confidence_map", "confidence_summary", "line_confidence", "registration_confidence"]
 
 SUPPORT_PX = 40.0
@@ -58,6 +63,9 @@ RESIDUAL_RADIUS_PX = 24.0
 """Gaussian radius (sigma) over which residuals and flow disagreement are averaged, px."""
 FLOW_PX = 1.5
 """Local mean forward-backward flow disagreement at which the consistency falls to 1/e, px."""
+FLOW_EDGE_PX = 40.0
+"""The flow's disagreement this close to removed wool is not used (see the module
+docstring; measured at the refinement's default half resolution)."""
 LINE_RADIUS_PX = 16.0
 """A skirting-line vertex takes the mean confidence of the kept wool this close to it."""
 LOW_CONFIDENCE = 0.5
@@ -84,6 +92,7 @@ def confidence_map(
     *,
     weights: np.ndarray | None = None,
     disagreement: np.ndarray | None = None,
+    removed: np.ndarray | None = None,
 ) -> np.ndarray:
     """Per-pixel confidence of a registration (see the module docstring).
 
@@ -101,6 +110,8 @@ def confidence_map(
         Forward-backward flow disagreement in full-resolution px, NaN where not
         measured, at the full or any reduced resolution
         (:attr:`FlowRefinement.disagreement`).
+    removed : (H, W) bool, optional
+        Removed wool: the disagreement within :data:`FLOW_EDGE_PX` of it is left out.
 
     Returns
     -------
@@ -148,6 +159,12 @@ def confidence_map(
                            interpolation=cv2.INTER_AREA)
             m = cv2.resize(finite.astype(np.float32), (ws, hs), interpolation=cv2.INTER_AREA)
             d = np.where(m > 0.5, d / np.maximum(m, 1e-6), np.nan)
+        if removed is not None and np.any(removed):
+            # distance of each coarse cell to removed wool (a cell with any of it: 0)
+            padded = np.pad(np.asarray(removed, bool), ((0, hs * k - h), (0, ws * k - w)))
+            gone = padded.reshape(hs, k, ws, k).any(axis=(1, 3))
+            near = cv2.distanceTransform((~gone).astype(np.uint8), cv2.DIST_L2, 5) * k
+            d = np.where(near < FLOW_EDGE_PX, np.nan, d)
         measured = np.isfinite(d).astype(np.float32)
         mean_e, den = _smooth_mean(np.nan_to_num(d, nan=0.0), measured, RESIDUAL_RADIUS_PX / k)
         conf = conf * np.where(den > 0.2, np.exp(-((mean_e / FLOW_PX) ** 2)), 1.0)
@@ -186,7 +203,8 @@ def registration_confidence(result: "RegistrationResult", *,
     return confidence_map(
         result.before_mask, result.map_x, result.map_y, result.correspondences,
         weights=correspondence_weights(result.correspondences, result.config),
-        disagreement=None if refinement is None else refinement.disagreement)
+        disagreement=None if refinement is None else refinement.disagreement,
+        removed=result.removed)
 
 
 def line_confidence(confidence: np.ndarray, lines: list[np.ndarray], *,

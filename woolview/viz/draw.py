@@ -111,23 +111,38 @@ def _legend(image: np.ndarray, text: str) -> None:
         cv2.putText(image, text, (10, y), cv2.FONT_HERSHEY_SIMPLEX, size, colour, t, cv2.LINE_AA)
 
 
-def draw_confidence(before: np.ndarray, confidence: np.ndarray, *, alpha: float = 0.6
-                    ) -> np.ndarray:
+def confidence_colours(confidence: np.ndarray) -> np.ndarray:
+    """Red (0) through yellow (0.5) to green (1): ``(..., 3)`` float32 RGB in [0, 255]
+    (NaN counts as 0)."""
+    c = np.clip(np.nan_to_num(np.asarray(confidence, np.float32), nan=0.0), 0.0, 1.0)
+    out = np.empty((*c.shape, 3), np.float32)
+    np.multiply(np.minimum(2.0 * (1.0 - c), 1.0), 255.0, out=out[..., 0])
+    np.multiply(np.minimum(2.0 * c, 1.0), 255.0, out=out[..., 1])
+    out[..., 2] = 0.0
+    return out
+
+
+def draw_confidence(before: np.ndarray, confidence: np.ndarray, *,
+                    removed: np.ndarray | None = None, alpha: float = 0.6) -> np.ndarray:
     """The before photo tinted by the registration's confidence: red (0) through
-    yellow to green (1) on the fleece, the background darkened.
+    yellow to green (1) on the fleece (:func:`confidence_colours`), the background
+    darkened.
 
     Parameters
     ----------
     before : (H, W, 3) uint8 RGB
     confidence : (H, W) float in [0, 1], NaN outside the before fleece
+    removed : (H, W) bool, optional
+        Removed wool, darkened like the background instead of tinted: it has no
+        correspondence (it is not in the after photo), so its confidence is low by
+        construction and says nothing.
     """
     conf = np.asarray(confidence, np.float32)
     on = np.isfinite(conf)
-    c = np.clip(np.nan_to_num(conf, nan=0.0), 0.0, 1.0)
-    colour = np.dstack([np.clip(2.0 * (1.0 - c), 0, 1), np.clip(2.0 * c, 0, 1),
-                        np.zeros_like(c)]) * 255.0
-    out = (before.astype(np.float32) * 0.35)
-    out[on] = before[on] * (1 - alpha) + colour[on] * alpha
+    if removed is not None:
+        on &= ~np.asarray(removed, bool)
+    out = before.astype(np.float32) * 0.35
+    out[on] = before[on] * (1 - alpha) + confidence_colours(conf[on]) * alpha
     return np.clip(out, 0, 255).astype(np.uint8)
 
 
