@@ -18,6 +18,7 @@ from .style import (
     POINT_SIZE,
     REMOVED_RGBA,
     SELECTION_COLOUR,
+    UNSURE_LINE_COLOUR,
 )
 from .views.photo_view import PhotoView, set_image_scaled
 
@@ -180,7 +181,8 @@ class TintBuffer:
 
 
 class SkirtingLayer:
-    """The removed wool (tinted) and the skirting line over a before-frame view."""
+    """The removed wool (tinted) and the skirting line over a before-frame view; the
+    line's unsure stretches dashed (:meth:`set_unsure`)."""
 
     def __init__(self, view: PhotoView, z: float = 5.0) -> None:
         self.tint = view.add(pg.ImageItem(), z=z)
@@ -188,6 +190,11 @@ class SkirtingLayer:
                                                  connect="finite"), z=z + 1)
         self.line = view.add(pg.PlotCurveItem(pen=pg.mkPen(LINE_COLOUR, width=2.2),
                                               connect="finite"), z=z + 2)
+        self.unsure = view.add(pg.PlotCurveItem(
+            pen=pg.mkPen(UNSURE_LINE_COLOUR, width=2.6, style=Qt.PenStyle.DashLine),
+            connect="finite"), z=z + 2)
+        self._lines: list[np.ndarray] = []
+        self._flagged: tuple[list[np.ndarray], list[np.ndarray]] | None = None
 
     def update(self, tint: np.ndarray | None, lines: list[np.ndarray],
                full_shape: tuple[int, int]) -> None:
@@ -196,13 +203,55 @@ class SkirtingLayer:
             self.tint.clear()
         else:
             set_image_scaled(self.tint, tint, full_shape)
-        x, y = polylines_xy(lines)
+        self._lines = list(lines)
+        x, y = polylines_xy(self._lines)
         self.outline.setData(x=x, y=y)
-        self.line.setData(x=x, y=y)
+        self._draw_line()
+
+    def set_unsure(self, lines: list[np.ndarray] | None,
+                   unsure: list[np.ndarray] | None = None) -> None:
+        """Dash the stretches of ``lines`` where ``unsure`` (a bool per vertex of each
+        line) holds, while the line shown is that one (the same arrays: a re-solve's new
+        line is drawn whole until it gets flags of its own); None: no dashes."""
+        self._flagged = None if lines is None or unsure is None else (list(lines), list(unsure))
+        self._draw_line()
+
+    def _draw_line(self) -> None:
+        lines, flags = self._lines, self._flagged
+        if flags is None or len(flags[0]) != len(lines) or any(
+                a is not b for a, b in zip(flags[0], lines)):
+            x, y = polylines_xy(lines)
+            self.line.setData(x=x, y=y)
+            self.unsure.setData(x=[], y=[])
+            return
+        sure, unsure = unsure_stretches(lines, flags[1])
+        self.line.setData(*polylines_xy(sure))
+        self.unsure.setData(*polylines_xy(unsure))
 
     def set_line_visible(self, on: bool) -> None:
         self.outline.setVisible(on)
         self.line.setVisible(on)
+        self.unsure.setVisible(on)
 
     def set_tint_visible(self, on: bool) -> None:
         self.tint.setVisible(on)
+
+
+def unsure_stretches(lines: list[np.ndarray], unsure: list[np.ndarray]
+                     ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The polylines cut into their sure and unsure stretches (a stretch keeps the
+    vertex where the next one starts, so the line stays joined)."""
+    sure_parts, unsure_parts = [], []
+    for line, flags in zip(lines, unsure):
+        line = np.asarray(line, np.float64).reshape(-1, 2)
+        flags = np.asarray(flags, bool)
+        if len(line) < 2 or len(flags) != len(line):
+            sure_parts.append(line)
+            continue
+        cuts = np.flatnonzero(np.diff(flags.astype(np.int8))) + 1
+        bounds = [0, *cuts.tolist(), len(line)]
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            part = line[a:min(b + 1, len(line))]
+            if len(part) >= 2:
+                (unsure_parts if flags[a] else sure_parts).append(part)
+    return sure_parts, unsure_parts

@@ -8,6 +8,8 @@ parts that know only what they are given.
 * :class:`~.export_controller.ExportController`: exports of a pair or a dataset;
 * :class:`~.simulate_controller.SimulateController`: the fracture simulation
   (grippers on the before photo, runs, frames, 3D mesh, exports);
+* :class:`~.confidence_controller.ConfidenceController`: the Confidence layer (the
+  registration's confidence map, worked out in a worker while the layer is on);
 * :class:`~.actions.WindowActions`: menus, toolbar and shortcuts.
 
 None of them imports this module; they talk to the user through
@@ -37,6 +39,7 @@ from PySide6.QtWidgets import (
 from ..core.config import RegistrationConfig
 from ..project import Project
 from .actions import WindowActions
+from .confidence_controller import ConfidenceController
 from .dialogs import ShortcutsDialog
 from .export_controller import ExportController
 from .file_controller import FileController, sample_dir
@@ -120,6 +123,8 @@ class MainWindow(QMainWindow):
             self.model, self.views, self.layer_panel, self.match_pane.count,
             self.marker_pane.count, self.marker_table, self.tools, self.status, self.prompts, self)
         self.tasks = TaskController(self.model, self.run_panel, self.status, self.prompts, self)
+        self.confidence = ConfidenceController(self.model, self.views, self.layer_panel,
+                                               self.tasks.runner, self.prompts.status, self)
         self.files = FileController(
             self.model, self.tasks, self.run_panel, self.prompts,
             show_workspace=self._show_workspace, show_start=self._show_start,
@@ -424,6 +429,7 @@ class MainWindow(QMainWindow):
             return
         self.files.end_session()
         self.simulation.shutdown()
+        self.confidence.shutdown()
         self.tasks.shutdown(20000)
         self.model.shutdown()
         self.files.autosave_timer.stop()

@@ -64,6 +64,21 @@ def swatch(rgb: tuple[int, int, int], size: int = 12, ring: bool = False) -> QIc
     return QIcon(pm)
 
 
+def confidence_swatch(size: int = 12) -> QIcon:
+    """The confidence layer's icon: its red-yellow-green ramp."""
+    from PySide6.QtGui import QLinearGradient, QPainter
+
+    pm = QPixmap(size, size)
+    pm.fill(QColor(0, 0, 0, 0))
+    g = QLinearGradient(0, 0, size, 0)
+    for at, rgb in ((0.0, (255, 0, 0)), (0.5, (255, 255, 0)), (1.0, (0, 255, 0))):
+        g.setColorAt(at, QColor(*rgb))
+    p = QPainter(pm)
+    p.fillRect(0, 0, size, size, g)
+    p.end()
+    return QIcon(pm)
+
+
 class LayerPanel(QWidget):
     """A visibility toggle and a count for every layer."""
 
@@ -71,7 +86,8 @@ class LayerPanel(QWidget):
 
     EXTRA = (("markers", "Markers", MARKER_COLOURS["red"], True),
              ("line", "Skirting line", LINE_COLOUR, True),
-             ("removed", "Removed wool (tint)", (235, 40, 40), True))
+             ("removed", "Removed wool (tint)", (235, 40, 40), True),
+             ("confidence", "Confidence", (200, 220, 40), False))
 
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
@@ -80,10 +96,13 @@ class LayerPanel(QWidget):
         grid.setVerticalSpacing(0)
         self.boxes: dict[str, QCheckBox] = {}
         self.counts: dict[str, QLabel] = {}
+        self.own_counts: dict[str, str] = {}
+        """Counts set by :meth:`set_count` (kept by :meth:`set_counts`)."""
         rows = [(n, LAYER_TITLES[n], LAYER_COLOURS[n], LAYER_DEFAULT_VISIBLE[n]) for n in LAYERS]
         for r, (name, title, colour, on) in enumerate([*rows, *self.EXTRA]):
             box = QCheckBox(title)
-            box.setIcon(swatch(colour, ring=name == "markers"))
+            box.setIcon(confidence_swatch() if name == "confidence"
+                        else swatch(colour, ring=name == "markers"))
             box.setChecked(on)
             box.setToolTip(LAYER_HELP.get(name, title))
             box.toggled.connect(lambda v, n=name: self.visibilityChanged.emit(n, v))
@@ -105,7 +124,12 @@ class LayerPanel(QWidget):
 
     def set_counts(self, counts: dict[str, str]) -> None:
         for name, label in self.counts.items():
-            label.setText(counts.get(name, ""))
+            label.setText(counts.get(name, self.own_counts.get(name, "")))
+
+    def set_count(self, name: str, text: str) -> None:
+        """The count of one layer, kept until the next :meth:`set_count` of it."""
+        self.own_counts[name] = text
+        self.counts[name].setText(text)
 
 
 class OverlayPanel(QWidget):

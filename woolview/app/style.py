@@ -30,7 +30,11 @@ MARKER_COLOURS: dict[str, tuple[int, int, int]] = {
 }
 
 LINE_COLOUR = (255, 230, 0)
+UNSURE_LINE_COLOUR = (255, 0, 255)
+"""Skirting-line stretches where the registration is unsure: dashed, as in ``overlay.png``."""
 REMOVED_RGBA = (235, 40, 40, 110)
+CONFIDENCE_ALPHA = 150
+"""Opacity of the confidence layer's red-yellow-green on the before fleece (of 255)."""
 SELECTION_COLOUR = (255, 255, 255)
 PENDING_COLOUR = (255, 80, 255)
 HOVER_COLOUR = (0, 230, 255)
