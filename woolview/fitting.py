@@ -20,6 +20,7 @@ The three steps are public so that callers can stop early or resume:
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Iterator
@@ -187,10 +188,15 @@ def timed(timings: dict[str, float], stage: str, progress: ProgressCallback | No
 
 def fleece_masks(pair: ImagePair, config: SegmentConfig | None = None
                  ) -> tuple[np.ndarray, np.ndarray]:
-    """The before and after fleece masks of ``pair`` (:func:`woolview.segment.segment_fleece`)."""
+    """The before and after fleece masks of ``pair`` (:func:`woolview.segment.segment_fleece`),
+    found at the same time on two threads (OpenCV and numpy let go of the GIL). A
+    failure is the before photo's when both fail, as one after the other."""
     sc = config or SegmentConfig()
-    return (segment_fleece(pair.before, background=sc.background, scale=sc.scale),
-            segment_fleece(pair.after, background=sc.background, scale=sc.scale))
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        masks = [pool.submit(segment_fleece, image, background=sc.background, scale=sc.scale)
+                 for image in (pair.before, pair.after)]
+        before, after = (f.result() for f in masks)
+    return before, after
 
 
 def correspondence_weights(correspondences: Matches, config: RegistrationConfig) -> np.ndarray:
