@@ -44,7 +44,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .core.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text
+from .core.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text, json_bytes
 from .core.errors import IncompleteResultError, OutputError
 from .core.types import ImagePair
 from .fitting import RegistrationResult
@@ -206,6 +206,11 @@ def save_registration_npz(path: str | Path, result: RegistrationResult) -> None:
     """``registration.npz``: ``map_x``, ``map_y`` (float32, NaN outside the before
     fleece) and ``removed`` (uint8), both fleece masks, and ``confidence`` (float16 in
     [0, 1], NaN outside the before fleece) when the result has one."""
+    atomic_write_bytes(path, _registration_npz_bytes(result))
+
+
+def _registration_npz_bytes(result: RegistrationResult) -> bytes:
+    """The bytes of :func:`save_registration_npz`'s file."""
     arrays = {
         "map_x": result.map_x.astype(np.float32),
         "map_y": result.map_y.astype(np.float32),
@@ -215,7 +220,7 @@ def save_registration_npz(path: str | Path, result: RegistrationResult) -> None:
     }
     if result.confidence is not None:
         arrays["confidence"] = result.confidence.astype(np.float16)
-    atomic_write_bytes(path, _npz_bytes(arrays, NPZ_LEVEL))
+    return _npz_bytes(arrays, NPZ_LEVEL)
 
 
 def _npz_bytes(arrays: dict[str, np.ndarray], level: int) -> bytes:
@@ -286,29 +291,39 @@ def save_result(
         result = replace(result, confidence=confidence, stages={
             **result.stages, "confidence": confidence_summary(
                 confidence, result.before_mask, result.removed, result.skirting_line)})
-    atomic_write_json(
-        paths["skirting_line"],
-        to_geojson(result.skirting_line, {"pair": result.name, "preset": result.config.preset}),
-    )
-    # the pictures are drawn and encoded, and the arrays compressed, on two threads
-    # (OpenCV and zlib let go of the GIL): the files are the same as one by one
-    line_conf = line_confidence(result.confidence, result.skirting_line, removed=result.removed)
-    jobs = {
-        "registration": lambda: save_registration_npz(paths["registration"], result),
-        "overlay": lambda: atomic_write_bytes(paths["overlay"], _png_bytes(draw_overlay(
+    fingerprints = {}
+
+    def write(key: str, data: bytes) -> None:
+        atomic_write_bytes(paths[key], data)
+        fingerprints[paths[key].name] = _fingerprint_bytes(data)
+
+    write("skirting_line", json_bytes(to_geojson(
+        result.skirting_line, {"pair": result.name, "preset": result.config.preset})))
+
+    def overlay() -> bytes:
+        line_conf = line_confidence(result.confidence, result.skirting_line,
+                                    removed=result.removed)
+        return _png_bytes(draw_overlay(
             pair.before, result.removed, result.skirting_line, before_mask=result.before_mask,
-            line_confidence=line_conf, low_confidence=LOW_CONFIDENCE))),
-        "matches": lambda: atomic_write_bytes(paths["matches"], _png_bytes(draw_matches(
-            pair.before, pair.after, result.putative, result.inliers))),
-        "warped_after": lambda: atomic_write_bytes(paths["warped_after"], _png_bytes(
-            result.warped_after(pair.after))),
-        "removed": lambda: atomic_write_bytes(paths["removed"], _png_bytes(
-            result.removed.astype(np.uint8) * 255)),
-        "confidence": lambda: atomic_write_bytes(paths["confidence"], _png_bytes(
-            draw_confidence(pair.before, result.confidence, removed=result.removed))),
+            line_confidence=line_conf, low_confidence=LOW_CONFIDENCE))
+
+    # The arrays are compressed and the pictures drawn and encoded on two threads
+    # (OpenCV and zlib let go of the GIL), the longest first (on a 2464 x 1028 pair
+    # about 0.45, 0.26, 0.3, 0.18, 0.09 and 0.01 s): the files are the same as one
+    # by one. Each file's fingerprint is taken from the bytes written.
+    jobs = {
+        "registration": lambda: _registration_npz_bytes(result),
+        "matches": lambda: _png_bytes(draw_matches(
+            pair.before, pair.after, result.putative, result.inliers)),
+        "confidence": lambda: _png_bytes(
+            draw_confidence(pair.before, result.confidence, removed=result.removed)),
+        "overlay": overlay,
+        "warped_after": lambda: _png_bytes(result.warped_after(pair.after)),
+        "removed": lambda: _png_bytes(result.removed.astype(np.uint8) * 255),
     }
     with ThreadPoolExecutor(max_workers=2) as pool:
-        for f in [pool.submit(job) for job in jobs.values()]:
+        for f in [pool.submit(lambda k=key, make=make: write(k, make()))
+                  for key, make in jobs.items()]:
             f.result()
     report = result.summary()
     report["inputs"] = {
@@ -319,7 +334,7 @@ def save_result(
     }
     if extra_report:
         report.update(extra_report)
-    atomic_write_json(paths["report"], report)
+    write("report", json_bytes(report))
     _sync_dir(out)  # the files' renames are durable before the manifest names them
     atomic_write_json(out / MANIFEST, {
         "kind": MANIFEST_KIND,
@@ -328,11 +343,16 @@ def save_result(
         "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "pair": result.name,
         "preset": result.config.preset,
-        "files": {p.name: _fingerprint(p) for p in paths.values()},
+        "files": {p.name: fingerprints[p.name] for p in paths.values()},
     })
     _sync_dir(out)
     _unlink(out / INCOMPLETE)
     return paths
+
+
+def _fingerprint_bytes(data: bytes) -> dict[str, Any]:
+    """:func:`_fingerprint` of a file holding ``data``."""
+    return {"bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
 
 
 def _fingerprint(path: Path) -> dict[str, Any]:

@@ -50,7 +50,13 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 
 def atomic_write_json(path: str | Path, obj: Any) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
+    atomic_write_bytes(path, json_bytes(obj))
+
+
+def json_bytes(obj: Any) -> bytes:
+    """What :func:`atomic_write_json` writes for ``obj`` (indented UTF-8 JSON, numpy
+    scalars and arrays and paths as plain values)."""
+    return (json.dumps(obj, indent=2, default=_json_default) + "\n").encode("utf-8")
 
 
 def atomic_save_npz(path: str | Path, compressed: bool = True, **arrays: np.ndarray) -> None:
