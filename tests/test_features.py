@@ -79,3 +79,25 @@ def test_empty_and_bad_detector():
     assert len(match_features(f, f)) == 0
     with pytest.raises(ConfigError, match="unknown detector"):
         detect_features(blank, method="surf")
+
+
+def test_flann_search_in_two_halves_equals_one_search(monkeypatch):
+    """From _SPLIT_QUERIES queries on the search runs as two halves on two threads, each
+    forest built from the same seed: the neighbours must be those of one search."""
+    import woolview.features.match as match
+    from woolview.core.types import Features
+
+    rng = np.random.default_rng(3)
+
+    def feats(n):
+        desc = rng.random((n, 128), dtype=np.float32) * 100
+        return Features(xy=rng.random((n, 2)) * 1000, descriptors=desc, size=np.ones(n),
+                        angle=np.zeros(n), response=np.ones(n), method="sift", binary=False)
+
+    query, train = feats(2600), feats(2400)
+    assert len(query) >= match._SPLIT_QUERIES
+    split = match._knn(query, train, k=2, seed=5)
+    monkeypatch.setattr(match, "_SPLIT_QUERIES", 10**9)
+    whole = match._knn(query, train, k=2, seed=5)
+    assert np.array_equal(split[0], whole[0]) and np.array_equal(split[1], whole[1])
+    assert (split[0][:, 0] >= 0).all()

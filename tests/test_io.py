@@ -196,3 +196,17 @@ def test_missing_after_photo_takes_the_next_steps_before(tmp_path):
     assert first.after_stand_in and first.after.name == "01_00.png"
     second = [p for p in pairs if p.step == "01"][0]
     assert not second.after_stand_in and second.after.name == "01_02.png"
+
+
+def test_load_pair_reports_the_before_photo_first(tmp_path: Path):
+    """The two photos are decoded on two threads; when both are bad the error is the
+    before photo's, as when they were read one after the other."""
+    bad_before, bad_after = tmp_path / "b.png", tmp_path / "a.png"
+    bad_before.write_bytes(b"not a png at all")
+    bad_after.write_bytes(b"")
+    with pytest.raises(ImageLoadError, match="b.png"):
+        load_pair(bad_before, bad_after)
+    good = tmp_path / "good.png"
+    cv2.imwrite(str(good), np.random.default_rng(0).integers(0, 255, (40, 50, 3), np.uint8))
+    with pytest.raises(ImageLoadError, match="a.png"):
+        load_pair(good, bad_after)
