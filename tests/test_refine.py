@@ -97,3 +97,54 @@ def test_register_refines_and_stays_the_fit_of_its_correspondences(sample):
     plain = register(pair, "sparse")
     err = lambda res: np.nanmedian(np.hypot(res.map_x - sample.map_x, res.map_y - sample.map_y)[kept])
     assert err(r) < err(plain)
+
+
+def test_a_second_pass_measures_the_flow_again_and_stays_the_fit(sample):
+    from woolview.fitting import fit
+    from woolview.pipeline import register
+
+    assert preset("dense").flow.passes == 2 and preset("sparse", refine=True).flow.passes == 1
+    pair = sample.image_pair()
+    one = register(pair, preset("sparse", refine=True))
+    two = register(pair, preset("sparse", refine=True, flow__passes=2))
+    # only the last pass's correspondences join the fit, and they are its fit
+    assert two.stages["refine"]["matches"] == int((two.correspondences.origin == "dense").sum()) > 0
+    assert len(two.correspondences) - two.stages["refine"]["matches"] == (
+        len(one.correspondences) - one.stages["refine"]["matches"])
+    np.testing.assert_array_equal(fit(pair, two.correspondences, two.config).map_x, two.map_x)
+    assert not np.array_equal(two.map_x, one.map_x, equal_nan=True)
+    kept = sample.before_mask & ~sample.removed
+    err = lambda res: np.nanmedian(np.hypot(res.map_x - sample.map_x, res.map_y - sample.map_y)[kept])
+    assert err(two) <= err(one) + 0.05
+    assert two.stages["refine"]["median_residual_px"] <= one.stages["refine"]["median_residual_px"]
+    with pytest.raises(ConfigError):
+        preset("dense", flow__passes=0)
+
+
+def test_more_points_than_remap_takes_in_one_row():
+    import cv2
+
+    from woolview.refine.confidence import _residuals
+    from woolview.refine.flow import _bilinear
+
+    rng = np.random.default_rng(0)
+    image = rng.random((60, 80, 2)).astype(np.float32)
+    xy = (rng.random((40_000, 2)) * [78.0, 58.0]).astype(np.float32)  # over SHRT_MAX points
+
+    def one_row(im, part):  # what remap gives where one row still fits (< SHRT_MAX)
+        p = part.reshape(-1, 1, 2)
+        return cv2.remap(np.ascontiguousarray(im), p[..., 0], p[..., 1], cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE).reshape(len(part), -1)
+
+    halves = (xy[:20_000], xy[20_000:])
+    got = _bilinear(image, xy)
+    assert got.shape == (40_000, 2)
+    np.testing.assert_array_equal(got, np.concatenate([one_row(image, h) for h in halves]))
+    assert _bilinear(image, xy[:0]).shape == (0, 2)
+    # the residuals of correspondences whose after points are the maps' own values: 0
+    mapped = np.column_stack([np.concatenate([one_row(image[..., c], h) for h in halves])[:, 0]
+                              for c in (0, 1)])
+    r = _residuals(image[..., 0], image[..., 1], xy, mapped.astype(np.float64))
+    assert r.shape == (40_000,) and r.max() < 1e-6
+    assert _residuals(image[..., 0], image[..., 1], xy[:3], mapped[:3] + [3.0, 4.0]) == (
+        pytest.approx([5.0, 5.0, 5.0], abs=1e-5))

@@ -212,12 +212,19 @@ def _refine_stage(pair: ImagePair, correspondences: Matches,
     """Refinement correspondences (:mod:`woolview.refine.flow`): the correspondences so
     far are fitted and mapped once, and the consistent optical flow between the before
     photo and the after photo warped by that map adds correspondences on kept wool.
-    The final fit then takes them with the others (cold, so that fitting the result's
+    With ``flow.passes`` > 1 each later pass fits them with the correspondences so far,
+    warps again and measures the flow again; only the last pass's correspondences are
+    returned. The final fit then takes them with the others (cold, so that fitting the result's
     correspondences again gives the same registration)."""
     from .refine import flow_refinement
 
     before_mask, after_mask = masks
-    interim = fit_deformation(correspondences, before_mask, config, cancel=cancel)
-    map_x, map_y = interim.dense_map(pair.shape, before_mask)
-    return flow_refinement(pair.before, pair.after, before_mask, after_mask, map_x, map_y,
-                           config=config.flow, cancel=cancel)
+    out = None
+    for _ in range(config.flow.passes):
+        fitted = correspondences if out is None else Matches.concatenate([correspondences,
+                                                                          out.matches])
+        interim = fit_deformation(fitted, before_mask, config, cancel=cancel)
+        map_x, map_y = interim.dense_map(pair.shape, before_mask)
+        out = flow_refinement(pair.before, pair.after, before_mask, after_mask, map_x, map_y,
+                              config=config.flow, cancel=cancel)
+    return out

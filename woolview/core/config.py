@@ -243,6 +243,10 @@ class RefineConfig(_Stage):
     spacing: int = Field(16, ge=2, le=512, description="one correspondence per cell of this size, px")
     weight: float = Field(
         1.0, ge=0.0, le=MAX_ORIGIN_WEIGHT, description="weight of each refinement correspondence")
+    passes: int = Field(
+        1, ge=1, le=4, description="refinement passes: each later one re-fits the deformation "
+        "with the previous pass's correspondences, warps again and measures the flow again "
+        "(only the last pass's correspondences are kept)")
 
 
 class SkirtingConfig(_Stage):
@@ -312,6 +316,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "deform.method": "arap",
         "densify": True,
         "refine": True,
+        "flow.passes": 2,
     },
     "physics": {
         "filter.method": "arap",
@@ -324,7 +329,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 """Named thesis variants: ``rigid`` = SIFT + RANSAC + affine; ``sparse`` = SIFT +
 ARAP filter + ARAP deformation (chapter 3 with the section 4.6 deformation);
 ``dense`` = ``sparse`` + the sparse-to-dense growth of chapter 4 + the photometric
-refinement (:class:`RefineConfig`); ``physics`` =
+refinement in two passes (:class:`RefineConfig`); ``physics`` =
 ``dense`` + correspondences from the simulated pull of chapter 5 (experimental:
 see the README's measurements)."""
 

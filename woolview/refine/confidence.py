@@ -179,10 +179,16 @@ def _residuals(map_x: np.ndarray, map_y: np.ndarray, before_xy: np.ndarray,
     """``|map(before) - after|`` per correspondence (bilinear; NaN off the map)."""
     if len(before_xy) == 0:
         return np.zeros(0)
-    pts = np.asarray(before_xy, np.float32).reshape(-1, 1, 2)
+    n = len(before_xy)
+    # remap's maps must stay under SHRT_MAX rows and columns: lay the points out in rows
+    cols = min(n, 1024)
+    rows = -(-n // cols)
+    pts = np.zeros((rows * cols, 2), np.float32)
+    pts[:n] = np.asarray(before_xy, np.float32).reshape(-1, 2)
+    pts = pts.reshape(rows, cols, 2)
     got = np.column_stack([
         cv2.remap(np.asarray(m, np.float32), pts[..., 0], pts[..., 1], cv2.INTER_LINEAR,
-                  borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).ravel()
+                  borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).ravel()[:n]
         for m in (map_x, map_y)])
     return np.linalg.norm(got - after_xy, axis=1)
 

@@ -144,10 +144,19 @@ def _resize(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 def _bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """``image`` (h, w[, c]) float32 at points ``xy`` (N, 2), edge values replicated."""
-    pts = np.asarray(xy, np.float32).reshape(-1, 1, 2)
-    out = cv2.remap(image, pts[..., 0], pts[..., 1], cv2.INTER_LINEAR,
+    pts = np.asarray(xy, np.float32).reshape(-1, 2)
+    n = len(pts)
+    if n == 0:
+        return np.zeros((0, image.shape[2] if image.ndim == 3 else 1), image.dtype)
+    # remap's maps must stay under SHRT_MAX rows and columns: lay the points out in rows
+    cols = 1024 if n > 1024 else max(n, 1)
+    rows = -(-n // cols)
+    grid = np.zeros((rows * cols, 2), np.float32)
+    grid[:n] = pts
+    grid = grid.reshape(rows, cols, 2)
+    out = cv2.remap(image, grid[..., 0], grid[..., 1], cv2.INTER_LINEAR,
                     borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(len(pts), -1)
+    return out.reshape(rows * cols, -1)[:n]
 
 
 def flow_refinement(
