@@ -31,3 +31,40 @@ def smooth_warp(xy: np.ndarray, amplitude: float = 12.0) -> np.ndarray:
     xr = xr + amplitude * np.sin(y / 90.0) + 0.1 * np.maximum(x - 400, 0) ** 1.2 / 10
     yr = yr + amplitude * 0.6 * np.cos(x / 120.0)
     return np.column_stack([xr, yr])
+
+
+def striped_fleece_pair(shape=(240, 360), seed=0):
+    """An elliptic fleece with fibres at 20 degrees on the left and 100 on the right,
+    on a dark background; the after photo lacks the right cap (x > 280).
+
+    Returns ``before, after, inside, cut`` (the photos and the fleece and cap masks).
+    """
+    h, w = shape
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:h, 0:w].astype(float)
+    inside = ((xx - 180) / 150) ** 2 + ((yy - 120) / 90) ** 2 <= 1.0
+    a = np.where(xx < 180, np.deg2rad(20.0), np.deg2rad(100.0))
+    across = xx * -np.sin(a) + yy * np.cos(a)
+    wool = 150 + 50 * np.sin(2 * np.pi * across / 6.0) + rng.normal(0, 8, xx.shape)
+    grey = np.where(inside, wool, 12 + rng.normal(0, 2, xx.shape))
+    before = np.clip(np.dstack([grey, grey * 0.85, grey * 0.6]), 0, 255).astype(np.uint8)
+    after = before.copy()
+    cut = inside & (xx > 280)
+    after[cut] = (12, 10, 7)
+    return before, after, inside, cut
+
+
+def write_synthetic_dataset(root):
+    """Two synthetic 924 x 386 pairs with markers in the dataset layout
+    (fleeceNN/SS_00[_markers].png ...) under ``root``; returns ``root``."""
+    from woolview.io import save_image
+    from woolview.synthetic import make_sample_pair
+
+    for k, seed in enumerate((3, 4)):
+        sp = make_sample_pair(seed, size=(924, 386))
+        folder = root / f"fleece{k:02d}"
+        save_image(folder / "00_00.png", sp.before)
+        save_image(folder / "00_02.png", sp.after)
+        save_image(folder / "00_00_markers.png", sp.before_markers)
+        save_image(folder / "00_02_markers.png", sp.after_markers)
+    return root

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import striped_fleece_pair
 
 pytest.importorskip("pytestqt")
 pytest.importorskip("warp")
@@ -49,20 +50,8 @@ PULL_RIGHT = GripperSpec(300.0, 120.0, 16.0, 40.0, 0.0)
 
 
 def synthetic_pair(shape=(240, 360), seed=0):
-    """An elliptic fleece with fibres at 20 degrees on the left and 100 on the right
-    (as the physics tests draw it); the after photo lacks the right cap (x > 280)."""
-    h, w = shape
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[0:h, 0:w].astype(float)
-    inside = ((xx - 180) / 150) ** 2 + ((yy - 120) / 90) ** 2 <= 1.0
-    a = np.where(xx < 180, np.deg2rad(20.0), np.deg2rad(100.0))
-    across = xx * -np.sin(a) + yy * np.cos(a)
-    wool = 150 + 50 * np.sin(2 * np.pi * across / 6.0) + rng.normal(0, 8, xx.shape)
-    grey = np.where(inside, wool, 12 + rng.normal(0, 2, xx.shape))
-    before = np.clip(np.dstack([grey, grey * 0.85, grey * 0.6]), 0, 255).astype(np.uint8)
-    after = before.copy()
-    after[inside & (xx > 280)] = (12, 10, 7)
-    return before, after, inside
+    """The physics tests' striped fleece pair: ``before, after, inside``."""
+    return striped_fleece_pair(shape, seed)[:3]
 
 
 @pytest.fixture(scope="module")

@@ -3,14 +3,14 @@ import json
 
 import numpy as np
 import pytest
+from helpers import write_synthetic_dataset
 
 from woolview.core.errors import Cancelled, ConfigError
 from woolview.core.progress import CancelToken
 from woolview.eval.markers_error import marker_errors, precision_recall, summarise
 from woolview.eval.methods import parse_spec, validate_spec
 from woolview.eval.runner import evaluate, results_csv, summary_markdown
-from woolview.io import discover_dataset, save_image
-from woolview.synthetic import make_sample_pair
+from woolview.io import discover_dataset
 
 
 class _GT:
@@ -76,15 +76,7 @@ def test_specs():
 @pytest.fixture(scope="module")
 def synthetic_dataset(tmp_path_factory):
     """Two synthetic pairs in the dataset layout (fleeceNN/SS_00[_markers].png ...)."""
-    root = tmp_path_factory.mktemp("dataset")
-    for k, seed in enumerate((3, 4)):
-        sp = make_sample_pair(seed, size=(924, 386))
-        folder = root / f"fleece{k:02d}"
-        save_image(folder / "00_00.png", sp.before)
-        save_image(folder / "00_02.png", sp.after)
-        save_image(folder / "00_00_markers.png", sp.before_markers)
-        save_image(folder / "00_02_markers.png", sp.after_markers)
-    return root
+    return write_synthetic_dataset(tmp_path_factory.mktemp("dataset"))
 
 
 def test_evaluation_end_to_end(synthetic_dataset, monkeypatch):

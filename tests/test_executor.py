@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import write_synthetic_dataset
 
 from woolview.core.errors import Cancelled
 from woolview.core.progress import CancelToken
@@ -227,18 +228,7 @@ def test_gpu_workers_run_one_gpu_task_each():
 @pytest.fixture(scope="module")
 def synthetic_dataset(tmp_path_factory):
     """tests/test_eval.py's dataset: two synthetic 924 x 386 pairs with markers."""
-    from woolview.io import save_image
-    from woolview.synthetic import make_sample_pair
-
-    root = tmp_path_factory.mktemp("dataset")
-    for k, seed in enumerate((3, 4)):
-        sp = make_sample_pair(seed, size=(924, 386))
-        folder = root / f"fleece{k:02d}"
-        save_image(folder / "00_00.png", sp.before)
-        save_image(folder / "00_02.png", sp.after)
-        save_image(folder / "00_00_markers.png", sp.before_markers)
-        save_image(folder / "00_02_markers.png", sp.after_markers)
-    return root
+    return write_synthetic_dataset(tmp_path_factory.mktemp("dataset"))
 
 
 def test_eval_on_one_worker_equals_the_serial_run(synthetic_dataset):

@@ -8,6 +8,7 @@ import threading
 
 import numpy as np
 import pytest
+from helpers import striped_fleece_pair
 
 pytest.importorskip("warp")
 
@@ -32,22 +33,7 @@ SMALL = {"particles": 1500, "frames": 3, "mm_per_px": MM_PER_PX, "clusters": 30}
 FAST = {"solver": {"hold_time": 0.05}}
 
 
-def synthetic_pair(shape=(240, 360), seed=0):
-    """An elliptic fleece with fibres at 20 degrees on the left and 100 on the
-    right, on a dark background; the after photo lacks the right cap (x > 280)."""
-    h, w = shape
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[0:h, 0:w].astype(float)
-    inside = ((xx - 180) / 150) ** 2 + ((yy - 120) / 90) ** 2 <= 1.0
-    a = np.where(xx < 180, np.deg2rad(20.0), np.deg2rad(100.0))
-    across = xx * -np.sin(a) + yy * np.cos(a)
-    wool = 150 + 50 * np.sin(2 * np.pi * across / 6.0) + rng.normal(0, 8, xx.shape)
-    grey = np.where(inside, wool, 12 + rng.normal(0, 2, xx.shape))
-    before = np.clip(np.dstack([grey, grey * 0.85, grey * 0.6]), 0, 255).astype(np.uint8)
-    after = before.copy()
-    cut = inside & (xx > 280)
-    after[cut] = (12, 10, 7)
-    return before, after, inside, cut
+synthetic_pair = striped_fleece_pair
 
 
 @pytest.fixture(scope="module")
