@@ -88,15 +88,28 @@ class GpuSampler:
                          for k, v in sorted(self.samples.items()))
 
 
+def _finished_candidates(state: Path) -> set[tuple[int, int]]:
+    """(generation, index) of the candidates a stopped run of this layout finished."""
+    if not state.is_file():
+        return set()
+    data = json.loads(state.read_text())
+    recs = ([data["start"]] if data.get("start") else []) + [
+        c for g in data.get("generations", []) for c in g["candidates"]]
+    return {(c["generation"], c["index"]) for c in recs if c.get("loss") is not None}
+
+
 def run_layout(layout: str, cases: list[Path], settings, device: str, work: Path,
                max_seconds: float) -> dict:
     state = work / layout.replace(":", "_") / "state.json"
     state.parent.mkdir(parents=True, exist_ok=True)
     finished: dict[int, float] = {}
     sims: list[float] = []
+    resumed = _finished_candidates(state)
     t0 = time.perf_counter()
 
     def on_candidate(rec: dict) -> None:
+        if (rec["generation"], rec["index"]) in resumed:
+            return  # simulated by an earlier run: not timed here
         now = time.perf_counter() - t0
         finished[rec["generation"]] = now
         sims.extend(t.get("seconds", 0.0) for t in rec["cases"].values())
