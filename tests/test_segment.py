@@ -271,3 +271,88 @@ def test_real_image_mask(real_masks, name):
     assert mask[-1].any()  # the fleece runs off the bottom of the frame
     contours = mask_boundary(mask)
     assert len(contours) == 1 and len(contours[0]) > 100
+
+
+def _signed_edge_offset(mask: np.ndarray, truth: np.ndarray) -> float:
+    """Mean signed distance (px) of ``mask``'s edge from ``truth``'s edge, > 0 outside,
+    0 when both edges agree (the edge lies half a pixel beyond the centres of the
+    mask's edge pixels)."""
+    t8 = truth.astype(np.uint8)
+    inside = cv2.distanceTransform(t8, cv2.DIST_L2, 5)
+    outside = cv2.distanceTransform(1 - t8, cv2.DIST_L2, 5)
+    signed = np.where(truth, 0.5 - inside, outside - 0.5) + 0.5
+    edge = mask & ~cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    return float(np.mean(signed[edge]))
+
+
+def _fuzzy_disc(rng: np.random.Generator, tips: int = 80) -> tuple[np.ndarray, np.ndarray]:
+    """A wool disc whose edge is soft over ~2 px (the truth edge is its midpoint), with
+    thin bright fibre tips poking up to 6 px out, on a dark background."""
+    shape = (300, 400)
+    yy, xx = np.mgrid[0:300, 0:400].astype(np.float64)
+    r = np.hypot(xx - 200, yy - 150)
+    alpha = np.clip((100.0 - r) / 2.0 + 0.5, 0, 1)
+    tip_layer = np.zeros(shape, np.float32)
+    for a in rng.uniform(0, 2 * np.pi, tips):
+        p0 = (200 + 99 * np.cos(a), 150 + 99 * np.sin(a))
+        p1 = (200 + 106 * np.cos(a + 0.02), 150 + 106 * np.sin(a + 0.02))
+        cv2.line(tip_layer, tuple(int(round(v)) for v in p0), tuple(int(round(v)) for v in p1),
+                 1.0, 1, cv2.LINE_AA)
+    alpha = np.maximum(alpha, tip_layer)
+    wool = WOOL_RGB * _texture(rng, shape)[..., None]
+    img = wool * alpha[..., None] + DARK_RGB * (1 - alpha[..., None])
+    img += rng.normal(0, 2.0, img.shape)
+    return _to_u8(img), r < 100.0
+
+
+def test_edge_placed_at_the_soft_edge_midpoint_without_fibre_tips():
+    img, truth = _fuzzy_disc(np.random.default_rng(5))
+    coarse = segment_fleece(img, edge_band=0)
+    refined = segment_fleece(img)
+    # the working-resolution cut lies outside the edge; the full-resolution one on it
+    assert _signed_edge_offset(coarse, truth) > 1.0
+    assert abs(_signed_edge_offset(refined, truth)) <= 0.5
+    assert _iou(refined, truth) > _iou(coarse, truth)
+    assert _iou(refined, truth) > 0.99
+    assert _n_components(refined) == 1
+    # the fibre tips are opened away: almost nothing is left more than 2 px outside
+    far = cv2.distanceTransform((~truth).astype(np.uint8), cv2.DIST_L2, 5) > 2.0
+    assert (coarse & far).sum() > 300
+    assert (refined & far).sum() <= 10
+
+
+def test_refine_edge_only_moves_the_edge_inwards_within_the_band(dark_scene):
+    img, truth, rail = dark_scene
+    from woolview.segment import refine_edge
+
+    value = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)[..., 2]
+    grown = cv2.dilate(truth.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    refined = refine_edge(value, grown, band=6.0)
+    assert not (refined & ~grown).any()  # nothing added, the rail included
+    assert _iou(refined, truth) > _iou(grown, truth)
+    # pixels deeper than the band are never touched
+    deep = cv2.distanceTransform(grown.astype(np.uint8), cv2.DIST_L2, 5) > 6.5
+    assert refined[deep].all()
+    # no contrast (a flat image): the mask comes back as it was
+    flat = np.full(value.shape, 90, np.uint8)
+    np.testing.assert_array_equal(refine_edge(flat, grown), grown)
+
+
+def test_edge_band_is_checked():
+    img, _ = _fuzzy_disc(np.random.default_rng(6), tips=0)
+    with pytest.raises(ValueError, match="edge_band"):
+        segment_fleece(img, edge_band=-1.0)
+    with pytest.raises(ValueError, match="edge_band"):
+        segment_fleece(img, edge_band=100.0)
+
+
+def test_generated_pair_masks_have_no_edge_bias():
+    from woolview.synthetic import make_sample_pair
+
+    sp = make_sample_pair(7)
+    for image, truth in ((sp.before, sp.before_mask), (sp.after, sp.after_mask)):
+        coarse = segment_fleece(image, edge_band=0)
+        refined = segment_fleece(image)
+        assert _signed_edge_offset(coarse, truth) >= 1.0
+        assert abs(_signed_edge_offset(refined, truth)) <= 0.5
+        assert _iou(refined, truth) > _iou(coarse, truth) + 0.003

@@ -193,7 +193,8 @@ def fleece_masks(pair: ImagePair, config: SegmentConfig | None = None
     failure is the before photo's when both fail, as one after the other."""
     sc = config or SegmentConfig()
     with ThreadPoolExecutor(max_workers=2) as pool:
-        masks = [pool.submit(segment_fleece, image, background=sc.background, scale=sc.scale)
+        masks = [pool.submit(segment_fleece, image, background=sc.background, scale=sc.scale,
+                             edge_band=sc.edge_band)
                  for image in (pair.before, pair.after)]
         before, after = (f.result() for f in masks)
     return before, after

@@ -45,6 +45,10 @@ class _Stage(BaseModel):
 class SegmentConfig(_Stage):
     background: Literal["auto", "dark", "blue"] = "auto"
     scale: float = Field(0.25, gt=0.02, le=1.0, description="working resolution factor")
+    edge_band: float = Field(
+        6.0, ge=0.0, le=64.0,
+        description="half width of the band in which the edge is placed at full resolution, "
+                    "px (0: the working-resolution edge)")
 
 
 class FeatureConfig(_Stage):

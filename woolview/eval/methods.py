@@ -107,8 +107,10 @@ class MaskCache:
             t = time.perf_counter()
             sc = self.config.segment
             self._masks = (
-                segment_fleece(self.pair.before, background=sc.background, scale=sc.scale),
-                segment_fleece(self.pair.after, background=sc.background, scale=sc.scale),
+                segment_fleece(self.pair.before, background=sc.background, scale=sc.scale,
+                               edge_band=sc.edge_band),
+                segment_fleece(self.pair.after, background=sc.background, scale=sc.scale,
+                               edge_band=sc.edge_band),
             )
             self.seconds = time.perf_counter() - t
         return self._masks

@@ -1,5 +1,13 @@
 """Fleece segmentation: which pixels of a photograph are wool."""
 
-from .fleece import BACKGROUNDS, detect_background, edge_distance, mask_boundary, segment_fleece
+from .fleece import (
+    BACKGROUNDS,
+    detect_background,
+    edge_distance,
+    mask_boundary,
+    refine_edge,
+    segment_fleece,
+)
 
-__all__ = ["BACKGROUNDS", "detect_background", "edge_distance", "mask_boundary", "segment_fleece"]
+__all__ = ["BACKGROUNDS", "detect_background", "edge_distance", "mask_boundary", "refine_edge",
+           "segment_fleece"]

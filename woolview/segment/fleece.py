@@ -35,7 +35,7 @@ import numpy as np
 
 from woolview.core.errors import ConfigError, EmptyMaskError
 
-__all__ = ["BACKGROUNDS", "detect_background", "mask_boundary", "segment_fleece"]
+__all__ = ["BACKGROUNDS", "detect_background", "mask_boundary", "refine_edge", "segment_fleece"]
 
 BACKGROUNDS = ("auto", "dark", "blue")
 """Accepted values of the ``background`` argument of :func:`segment_fleece`."""
@@ -68,6 +68,7 @@ def segment_fleece(
     scale: float = 0.25,
     min_hole_area: float | None = None,
     smooth_radius: float = 4.0,
+    edge_band: float = 6.0,
 ) -> np.ndarray:
     """Segment the fleece in a photograph.
 
@@ -90,6 +91,10 @@ def segment_fleece(
     smooth_radius : float
         Gaussian smoothing of the boundary, in full-resolution pixels (0 for
         none beyond the upsampling).
+    edge_band : float
+        Half width, in full-resolution pixels, of the band around the boundary in
+        which the edge is placed again at full resolution (see
+        :func:`refine_edge`); 0 keeps the reduced-resolution boundary.
 
     Returns
     -------
@@ -114,6 +119,8 @@ def segment_fleece(
         raise ValueError(f"smooth_radius must be >= 0, got {smooth_radius}")
     if min_hole_area is not None and min_hole_area < 0:
         raise ValueError(f"min_hole_area must be >= 0 or None, got {min_hole_area}")
+    if not 0 <= edge_band <= 64:
+        raise ValueError(f"edge_band must be in [0, 64], got {edge_band}")
 
     height, width = image.shape[:2]
     small = _downscale(image, scale)
@@ -149,7 +156,96 @@ def segment_fleece(
         )
     hole_area = None if min_hole_area is None else min_hole_area * scale * scale
     mask = _fill_holes(mask, hole_area)
-    return _upsample(mask, (height, width), smooth_radius * scale, hole_area)
+    full = _upsample(mask, (height, width), smooth_radius * scale, hole_area)
+    if edge_band > 0:
+        feature = image if grey else _edge_feature(image, kind)
+        full = refine_edge(feature, full, band=edge_band, min_hole_area=min_hole_area)
+    return full
+
+
+def refine_edge(
+    feature: np.ndarray,
+    mask: np.ndarray,
+    *,
+    band: float = 6.0,
+    sigma: float = 12.0,
+    tip_radius: int = 2,
+    min_contrast: float = 12.0,
+    min_hole_area: float | None = None,
+) -> np.ndarray:
+    """Place a mask's edge where the image is halfway between fleece and background.
+
+    A reduced-resolution cut lies outside the wool's true edge (partly covered
+    pixels average above a low threshold, and fibre tips poking out widen it), by
+    1 to 1.7 px on generated pairs, where the edge is known; on the rig photos
+    this moves the edge inwards by 0.5 to 2 px. Within ``band`` px of the edge a pixel is fleece where the
+    (lightly smoothed) feature is nearer the local fleece level than the local
+    background level: those are the feature's Gaussian-weighted means (``sigma``
+    px) over the fleece and background more than ``band`` px from the edge.
+    Fibre tips thinner than ``2 * tip_radius + 1`` px are then opened away.
+    Where the two levels differ by less than ``min_contrast`` (0-255 units) or one
+    of them has no support nearby, the mask is left as it is.
+
+    Parameters
+    ----------
+    feature : (H, W) uint8
+        A channel in which the fleece is brighter than the background: brightness
+        on a dark background, 255 - blueness on a blue one.
+    mask : (H, W) bool
+        The fleece mask to refine.
+
+    Returns
+    -------
+    (H, W) bool
+        One connected, hole-free region (holes of at least ``min_hole_area`` px
+        kept, as in :func:`segment_fleece`), unchanged outside the band.
+    """
+    f = np.asarray(feature, np.float32)
+    m8 = np.ascontiguousarray(mask, dtype=np.uint8)
+    d_in = cv2.distanceTransform(m8, cv2.DIST_L2, 5)
+    d_out = cv2.distanceTransform(1 - m8, cv2.DIST_L2, 5)
+    near = (d_in <= band) & (d_out <= band)
+    if not near.any():
+        return mask
+    level_in, support_in = _local_level(f, d_in > band, sigma)
+    level_out, support_out = _local_level(f, d_out > band, sigma)
+    ok = near & (support_in > 0.02) & (support_out > 0.02)
+    ok &= level_in - level_out >= min_contrast
+    fs = cv2.GaussianBlur(f, (0, 0), 0.7)
+    out = np.asarray(mask, bool).copy()
+    out[ok] &= fs[ok] > 0.5 * (level_in[ok] + level_out[ok])
+    if tip_radius > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * tip_radius + 1,) * 2)
+        opened = cv2.morphologyEx(out.view(np.uint8), cv2.MORPH_OPEN, k).view(bool)
+        out = np.where(ok, opened, out)
+    out = _largest_component(out)
+    if not out.any():
+        return np.asarray(mask, bool)
+    return _fill_holes(out, min_hole_area)
+
+
+def _edge_feature(rgb: np.ndarray, kind: str) -> np.ndarray:
+    """The full-resolution channel :func:`refine_edge` cuts on (fleece above
+    background): brightness on a dark background, 255 - blueness on a blue one."""
+    if kind == "blue":
+        return 255 - _blueness(rgb, 0.0)
+    return np.ascontiguousarray(cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)[..., 2])
+
+
+def _local_level(f: np.ndarray, where: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian-weighted mean of ``f`` over ``where`` and the weight's density, both
+    computed at a quarter resolution and brought back to ``f``'s shape."""
+    h, w = f.shape
+    s = 0.25 if min(h, w) >= 64 else 1.0
+    weight = where.astype(np.float32)
+    size = (max(1, round(w * s)), max(1, round(h * s)))
+    num = cv2.GaussianBlur(cv2.resize(f * weight, size, interpolation=cv2.INTER_AREA),
+                           (0, 0), sigma * s)
+    den = cv2.GaussianBlur(cv2.resize(weight, size, interpolation=cv2.INTER_AREA),
+                           (0, 0), sigma * s)
+    level = num / np.maximum(den, 1e-6)
+    return (cv2.resize(level, (w, h), interpolation=cv2.INTER_LINEAR),
+            cv2.resize(den, (w, h), interpolation=cv2.INTER_LINEAR))
 
 
 def detect_background(image: np.ndarray) -> str:
