@@ -322,7 +322,7 @@ def test_edge_placed_at_the_soft_edge_midpoint_without_fibre_tips():
 
 
 def test_refine_edge_only_moves_the_edge_inwards_within_the_band(dark_scene):
-    img, truth, rail = dark_scene
+    img, truth, _ = dark_scene
     from woolview.segment import refine_edge
 
     value = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)[..., 2]
