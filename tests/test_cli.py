@@ -87,3 +87,49 @@ def test_demo_reports_distance_to_truth(tmp_path):
     scores = json.loads((out / "demo_scores.json").read_text())
     assert scores["skirting_line_px"]["median"] < 5.0
     assert (out / "overlay.png").is_file()
+
+
+def _interrupt_while_parsing(monkeypatch, signum=None):
+    """Make typer's argument parsing meet a Ctrl-C (or the SIGTERM handler)."""
+    import signal
+
+    import typer._click.core as click_core
+
+    from woolview import cli
+
+    def parse_args(self, ctx, args):
+        if signum is None:
+            raise KeyboardInterrupt
+        cli._on_sigterm(signal.SIGTERM, None)
+
+    monkeypatch.setattr(click_core.Command, "parse_args", parse_args)
+    monkeypatch.setattr(cli, "_interrupt_exit", cli.EXIT_INTERRUPTED)
+    monkeypatch.setattr(cli, "_interrupt_reported", False)
+
+
+def test_interrupt_before_the_command_runs_says_so(tmp_path, monkeypatch, capsys):
+    """typer turns a Ctrl-C while it parses into a silent exit 130: the command line
+    still says "error: interrupted", and SIGTERM there still exits 143."""
+    import signal
+
+    import pytest
+
+    from woolview import cli
+
+    out = tmp_path / "out"
+    argv = ["register", str(tmp_path / "b.png"), str(tmp_path / "a.png"), "-o", str(out)]
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for signum, code in ((None, 130), (signal.SIGTERM, 143)):
+        _interrupt_while_parsing(monkeypatch, signum)
+        try:
+            with pytest.raises(SystemExit) as exc:
+                cli.main(argv)
+        finally:  # main() ignores both signals once a command is over
+            for s, h in handlers.items():
+                signal.signal(s, h)
+        assert exc.value.code == code
+        err = capsys.readouterr().err
+        assert err.strip().splitlines()[-1] == "error: interrupted"
+        assert "Traceback" not in err
+        assert not out.exists()
+        monkeypatch.undo()

@@ -73,6 +73,7 @@ EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 EXIT_TERMINATED = 143
 _interrupt_exit = EXIT_INTERRUPTED
+_interrupt_reported = False
 
 
 def _fail(message: str) -> NoReturn:
@@ -104,6 +105,8 @@ def _user_errors() -> Iterator[None]:
     except WoolviewError as exc:
         _fail(str(exc))
     except KeyboardInterrupt:
+        global _interrupt_reported
+        _interrupt_reported = True
         _print_error("interrupted")
         raise typer.Exit(code=_interrupt_exit) from None
     except MemoryError:
@@ -865,11 +868,16 @@ def main(argv: list[str] | None = None) -> None:
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         app(args=argv, prog_name="woolview")
-    except SystemExit:
+    except SystemExit as exc:
         # The command is over and its files are complete (or marked): a Ctrl-C during
         # the interpreter's shutdown must not turn a finished run into a killed one.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if exc.code == EXIT_INTERRUPTED and not _interrupt_reported:
+            # interrupted while typer parsed the arguments, before the command ran
+            # (typer exits 130 without a word): nothing was touched
+            _print_error("interrupted")
+            raise SystemExit(_interrupt_exit) from None
         raise
     finally:
         if signal.getsignal(signal.SIGTERM) is _on_sigterm:
