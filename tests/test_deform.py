@@ -123,6 +123,55 @@ def test_arap_allow_scale_follows_uniform_stretch():
     assert e_scaled < e_classic
 
 
+def _stretch_along_x(xy, x0=400.0, factor=1.35):
+    """Points right of ``x0`` stretched along x by ``factor``; the rest moved rigidly."""
+    out = np.asarray(xy, np.float64).copy()
+    right = out[:, 0] > x0
+    out[right, 0] = x0 + factor * (out[right, 0] - x0)
+    return out + [6.0, -4.0]
+
+
+def test_stretch_zone_follows_an_anisotropic_stretch_where_rigid_cells_cannot():
+    from woolview.deform import stretch_at_tear
+
+    mask = _mask()
+    p = _points(500)
+    q = _stretch_along_x(p)
+    rigid = fit_arap(p, q, mask, iterations=300, tol=1e-4)
+    removed = np.zeros(mask.shape, bool)
+    removed[:, 700:] = mask[:, 700:]  # "removed wool" at the stretched end
+    stretched = stretch_at_tear(rigid, removed, q, 330.0, iterations=300, tol=1e-4)
+    zone = stretched.solver.stretch
+    v = stretched.mesh.vertices
+    assert zone[v[:, 0] > 500].all() and not zone[v[:, 0] < 300].any()
+    assert stretched.solver._lu is rigid.solver._lu  # the same factorised system
+    assert rigid.solver.stretch is None
+    test = _points(400, seed=5)
+    test = test[test[:, 0] > 520]
+    truth = _stretch_along_x(test)
+    e_rigid = np.linalg.norm(rigid.transform(test) - truth, axis=1)
+    e_stretch = np.linalg.norm(stretched.transform(test) - truth, axis=1)
+    assert np.median(e_stretch) < 0.5 * np.median(e_rigid)
+    assert np.median(e_stretch) < 1.0
+    # a refit starts without the zone (it belongs to the fit that found it)
+    again = stretched.refit(p, q, iterations=300, tol=1e-4)
+    assert again.solver.stretch is None
+    np.testing.assert_allclose(again.transform(test), rigid.transform(test), atol=0.5)
+
+
+def test_stretch_zone_needs_removed_wool_near_the_mesh():
+    from woolview.deform import stretch_at_tear
+
+    mask = _mask()
+    p = _points(200)
+    q = _rigid(p)
+    d = fit_arap(p, q, mask)
+    assert stretch_at_tear(d, np.zeros(mask.shape, bool), q, 50.0) is d
+    far = np.zeros(mask.shape, bool)
+    far[0, 0] = True  # outside the fleece, farther than the zone from every vertex
+    assert stretch_at_tear(d, far, q, 5.0) is d
+
+
 def test_arap_refit_matches_a_fresh_solve():
     mask = _mask()
     p = _points(400)

@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 import pytest
 
@@ -169,3 +170,31 @@ def test_register_is_the_fit_of_its_own_correspondences():
     ref = fit(pair, c.subset(slice(len(c) // 2, None)), r.config,
               masks=(r.before_mask, r.after_mask))
     np.testing.assert_allclose(half.map_x, ref.map_x, atol=1e-3, equal_nan=True)
+
+
+def test_cells_near_the_tear_stretch_in_a_second_fit():
+    """Generated wool stretches by a third at the skirting line: rigid cells fall short
+    there and push the line into the removed wool; the second fit, with the cells near
+    the removed wool free to stretch (deform.tear_stretch_px), places it."""
+    from woolview.eval import mask_iou
+
+    sp = synthetic_pair(12)
+    pair = sp.image_pair()
+    truth = BundledSample(pair, _truth_from_pair(sp))
+    rigid = register(pair, preset("sparse").with_overrides({"deform.tear_stretch_px": 0}))
+    stretched = register(pair, "sparse")
+    assert stretched.config.deform.tear_stretch_px > 0
+    zone = stretched.deformation.solver.stretch
+    assert zone is not None and 0 < zone.mean() < 0.5
+    assert rigid.deformation.solver.stretch is None
+    line = {k: evaluate_on_sample(r, truth)["skirting_line_px"]["median"]
+            for k, r in (("rigid", rigid), ("stretched", stretched))}
+    iou = {k: mask_iou(r.removed, sp.removed) for k, r in (("rigid", rigid), ("stretched", stretched))}
+    print(line, iou)
+    assert line["stretched"] < 0.7 * line["rigid"]
+    assert iou["stretched"] > iou["rigid"] + 0.01
+    # kept wool far from the tear keeps the same map
+    near = cv2.dilate(sp.removed.astype(np.uint8), np.ones((201, 201), np.uint8)).astype(bool)
+    far = sp.before_mask & ~near
+    diff = np.hypot(stretched.map_x - rigid.map_x, stretched.map_y - rigid.map_y)[far]
+    assert np.nanmedian(diff) < 0.3

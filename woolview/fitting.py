@@ -37,6 +37,7 @@ from .deform import (
     IdentityDeformation,
     fit_affine,
     fit_arap,
+    stretch_at_tear,
 )
 from .segment import segment_fleece
 from .skirting import line_length, removed_mask, skirting_line, warp_to_before
@@ -47,6 +48,7 @@ __all__ = [
     "RegistrationResult",
     "correspondence_weights",
     "fit",
+    "fit_and_map",
     "fit_deformation",
     "fleece_masks",
     "map_wool",
@@ -244,11 +246,7 @@ def fit_deformation(
     dc = config.deform
     if dc.method == "none":
         return IdentityDeformation()
-    w = correspondence_weights(correspondences, config)
-    use = w > 0
-    p = correspondences.before_xy[use]
-    q = correspondences.after_xy[use]
-    w = w[use]
+    p, q, w = _usable(correspondences, config)
     iterations = dc.iterations if iterations is None else iterations
     tol = dc.tol if tol is None else tol
     if dc.method in ("rigid", "similarity", "affine"):
@@ -275,6 +273,59 @@ def fit_deformation(
         confidence=w, allow_scale=dc.allow_scale, iterations=iterations, tol=tol,
         progress=progress, cancel=cancel,
     )
+
+
+def _usable(correspondences: Matches, config: RegistrationConfig
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Before and after points and weights of the rows a deformation is fitted to."""
+    w = correspondence_weights(correspondences, config)
+    use = w > 0
+    return correspondences.before_xy[use], correspondences.after_xy[use], w[use]
+
+
+def fit_and_map(
+    correspondences: Matches,
+    before_mask: np.ndarray,
+    after_mask: np.ndarray,
+    config: RegistrationConfig,
+    *,
+    warm_start: Deformation | None = None,
+    iterations: int | None = None,
+    tol: float | None = None,
+    scale: int = 1,
+    stretch: bool = True,
+    timings: dict[str, float] | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelArg = None,
+) -> tuple[Deformation, MappedWool]:
+    """:func:`fit_deformation`, then :func:`map_wool`; with ``deform.tear_stretch_px``
+    an ARAP fit is fitted again with the cells near its removed wool free to stretch
+    (:func:`woolview.deform.stretch_at_tear`) and mapped again.
+
+    Parameters are those of :func:`fit_deformation` and :func:`map_wool`;
+    ``stretch=False`` leaves the second fit out (a quick preview).
+    """
+    t = {} if timings is None else timings
+    with timed(t, "deform", progress, cancel):
+        deformation = fit_deformation(correspondences, before_mask, config,
+                                      warm_start=warm_start, iterations=iterations, tol=tol,
+                                      progress=progress, cancel=cancel)
+    wool = map_wool(deformation, before_mask, after_mask, config.skirting, scale=scale,
+                    timings=t, progress=progress, cancel=cancel)
+    zone = config.deform.tear_stretch_px
+    if (stretch and zone > 0 and isinstance(deformation, ARAPDeformation)
+            and deformation.solver is not None and wool.removed.any()):
+        # timed without progress: the stages were reported done by the first fit
+        with timed(t, "deform", None, cancel):
+            stretched = stretch_at_tear(
+                deformation, wool.removed, _usable(correspondences, config)[1], zone,
+                scale=wool.scale, iterations=config.deform.iterations if iterations is None
+                else iterations, tol=config.deform.tol if tol is None else tol, cancel=cancel)
+        if stretched is not deformation:
+            deformation = stretched
+            wool = map_wool(deformation, before_mask, after_mask, config.skirting, scale=scale,
+                            timings=t, cancel=cancel)
+    return deformation, wool
 
 
 def _warm_startable(deformation: Deformation | None, config: RegistrationConfig) -> bool:
@@ -381,11 +432,9 @@ def fit(
     if before_mask.shape != pair.shape or after_mask.shape != pair.shape:
         raise ConfigError(f"masks of shape {before_mask.shape} / {after_mask.shape} do not "
                           f"fit the pair's {pair.shape}")
-    with timed(t, "deform", progress, cancel):
-        deformation = fit_deformation(correspondences, before_mask, config,
-                                      warm_start=warm_start, progress=progress, cancel=cancel)
-    wool = map_wool(deformation, before_mask, after_mask, config.skirting, timings=t,
-                    progress=progress, cancel=cancel)
+    deformation, wool = fit_and_map(correspondences, before_mask, after_mask, config,
+                                    warm_start=warm_start, timings=t, progress=progress,
+                                    cancel=cancel)
     return RegistrationResult(
         name=pair.name, config=config, before_mask=before_mask, after_mask=after_mask,
         correspondences=correspondences, deformation=deformation, map_x=wool.map_x,

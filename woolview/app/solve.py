@@ -3,13 +3,14 @@
 Plain Python on top of the library (no Qt): :class:`SolveEngine` keeps the
 current deformation of a session and answers :class:`SolveRequest` s, which the
 app's solve worker sends it one at a time. Each solve is the library's own
-:func:`woolview.fitting.fit_deformation` warm-started from the current
-deformation: moving a handle's after end re-solves the factorised ARAP system,
+:func:`woolview.fitting.fit_and_map` warm-started from the current
+deformation (with the pipeline's second, stretching fit near the tear where the
+configuration asks for it, left out of previews): moving a handle's after end re-solves the factorised ARAP system,
 any other edit rebuilds it on the same mesh (``ARAPDeformation.refit``); other
 models are fitted anew.
 
 A *preview* request (sent while a handle is being dragged) stops the solve
-early and maps the wool coarsely (:func:`woolview.fitting.map_wool` with the
+early and maps the wool coarsely (at the
 engine's :attr:`~SolveEngine.preview_scale`, coarser than the display's), with
 no residuals; the final request, sent when the drag ends, solves to the
 configured tolerance at full resolution and yields a new
@@ -30,7 +31,7 @@ from ..core.config import RegistrationConfig
 from ..core.progress import CancelArg, check_cancel
 from ..core.types import ImagePair, Matches
 from ..deform import ARAPDeformation, Deformation
-from ..fitting import RegistrationResult, fit_deformation, map_wool
+from ..fitting import RegistrationResult, fit_and_map
 from ..skirting import warp_to_before
 
 PREVIEW_MAX_SIDE = 1400
@@ -174,20 +175,21 @@ class SolveEngine:
         handles = req.handles
         t = time.perf_counter()
         previous = self.deformation
-        deformation = fit_deformation(
-            handles, full.before_mask, self.config, warm_start=previous,
+        deformation, wool = fit_and_map(
+            handles, full.before_mask, full.after_mask, self.config, warm_start=previous,
             iterations=self.preview_iterations if req.preview else dc.iterations,
-            tol=PREVIEW_TOL if req.preview else dc.tol, cancel=cancel)
-        seconds["solve"] = time.perf_counter() - t
+            tol=PREVIEW_TOL if req.preview else dc.tol,
+            scale=self.preview_scale if req.preview else 1, stretch=not req.preview,
+            timings=seconds, cancel=cancel)
+        seconds["solve"] = seconds.pop("deform", time.perf_counter() - t)
         reused = (isinstance(deformation, ARAPDeformation) and isinstance(previous, ARAPDeformation)
-                  and deformation.solver is previous.solver)
+                  and deformation.solver is not None and previous.solver is not None
+                  and deformation.solver._lu is previous.solver._lu)
         n_iter = getattr(deformation, "iterations", 0)
         self.deformation = deformation
         check_cancel(cancel)
         if req.preview:
             k = self.preview_scale
-            wool = map_wool(deformation, full.before_mask, full.after_mask, self.config.skirting,
-                            scale=k, timings=seconds)
             t = time.perf_counter()
             warped = warp_to_before(self.pair.after, wool.map_x, wool.map_y)
             seconds["warp"] = time.perf_counter() - t
@@ -195,8 +197,6 @@ class SolveEngine:
                                wool.skirting_line, np.zeros(0), None, seconds, not reused,
                                n_iter, self.engine_id, time.perf_counter())
         k = self.scale
-        wool = map_wool(deformation, full.before_mask, full.after_mask, self.config.skirting,
-                        timings=seconds, cancel=cancel)
         t = time.perf_counter()
         warped = warp_to_before(self.pair.after, np.ascontiguousarray(wool.map_x[::k, ::k]),
                                 np.ascontiguousarray(wool.map_y[::k, ::k]))

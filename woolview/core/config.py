@@ -80,6 +80,10 @@ class DeformConfig(_Stage):
         10.0, gt=0.0, le=MAX_HANDLE_WEIGHT, description="ARAP soft-handle weight"
     )
     allow_scale: bool = Field(False, description="ARAP cells may scale (as-similar-as-possible)")
+    tear_stretch_px: float = Field(
+        40.0, ge=0.0, le=4096.0,
+        description="ARAP cells this close to the removed wool of a first fit may stretch and "
+                    "shear (as-affine-as-possible) in a second fit, px (0: one rigid fit)")
     iterations: int = Field(100, ge=1, le=1000, description="max local-global / Gauss-Newton iterations")
     tol: float = Field(0.02, gt=0.0, description="ARAP stop: largest vertex step, px")
     tps_smoothing: float = Field(10.0, ge=0.0, le=1e12)

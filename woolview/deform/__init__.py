@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from .._lazy import lazy_getattr
 from .affine import AffineDeformation, fit_affine
-from .arap import ARAPDeformation, ARAPSolver, build_arap_solver, fit_arap
+from .arap import ARAPDeformation, ARAPSolver, build_arap_solver, fit_arap, stretch_at_tear
 from .base import Deformation, IdentityDeformation
 from .mesh import GridMesh, grid_mesh
 
@@ -35,6 +35,7 @@ __all__ = [
     "fit_embedded_deformation",
     "fit_tps",
     "grid_mesh",
+    "stretch_at_tear",
 ]
 
 __getattr__ = lazy_getattr(__name__, _LAZY)

@@ -14,8 +14,9 @@ factorised once; moving a handle (new ``q``) only changes the right-hand side.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
@@ -53,6 +54,10 @@ def cotangent_weights(vertices: np.ndarray, triangles: np.ndarray) -> sp.csr_mat
     return w
 
 
+STRETCH_LIMITS = (0.5, 2.0)
+"""Least and greatest stretch of a cell in a stretch zone (:attr:`ARAPSolver.stretch`)."""
+
+
 @dataclass
 class ARAPSolver:
     """A prefactorised ARAP problem for fixed handle positions in the before frame.
@@ -72,6 +77,11 @@ class ARAPSolver:
     handles_b: sp.csr_matrix
     handle_c: np.ndarray
     _lu: object = field(repr=False)
+    stretch: np.ndarray | None = None
+    """Vertices (bool, ``(V,)``) whose cells may stretch and shear as well as rotate
+    (an as-affine-as-possible local step, singular values held in
+    :data:`STRETCH_LIMITS`); None: none. The global step's matrix does not depend
+    on it, so a solver with a stretch zone shares the factorisation."""
 
     @property
     def n_handles(self) -> int:
@@ -93,7 +103,33 @@ class ARAPSolver:
             num = rot[:, 0, 0] * (s00 + s11) + rot[:, 1, 0] * (s01 - s10)
             den = np.bincount(self.edge_i, w * (e**2).sum(axis=1), n)
             rot *= np.clip(num / np.maximum(den, 1e-12), 0.2, 5.0)[:, None, None]
+        if self.stretch is not None and self.stretch.any():
+            zone = np.nonzero(self.stretch)[0]
+            rot[zone] = self._affine_step(zone, [[s00, s10], [s01, s11]], rot[zone])
         return rot
+
+    def _affine_step(self, zone: np.ndarray, sums: list, fallback: np.ndarray) -> np.ndarray:
+        """Best linear map per ``zone`` vertex: ``A = (sum w d e^T)(sum w e e^T)^-1``,
+        its singular values clipped to :data:`STRETCH_LIMITS` (``fallback`` where the
+        rest edges do not span the plane)."""
+        n = self.mesh.n_vertices
+        e, w = self.rest_edges, self.edge_w
+        q00 = np.bincount(self.edge_i, w * e[:, 0] * e[:, 0], n)[zone]
+        q01 = np.bincount(self.edge_i, w * e[:, 0] * e[:, 1], n)[zone]
+        q11 = np.bincount(self.edge_i, w * e[:, 1] * e[:, 1], n)[zone]
+        m = np.empty((len(zone), 2, 2))
+        # sums[a][b] = sum w e_b d_a over each vertex's edges (as the rotation's)
+        m[:, 0, 0], m[:, 0, 1] = sums[0][0][zone], sums[0][1][zone]
+        m[:, 1, 0], m[:, 1, 1] = sums[1][0][zone], sums[1][1][zone]
+        det = q00 * q11 - q01 * q01
+        ok = det > 1e-9 * np.maximum(q00 + q11, 1e-12) ** 2
+        inv = np.empty((len(zone), 2, 2))
+        safe = np.where(ok, det, 1.0)
+        inv[:, 0, 0], inv[:, 1, 1] = q11 / safe, q00 / safe
+        inv[:, 0, 1] = inv[:, 1, 0] = -q01 / safe
+        u, sv, vt = np.linalg.svd(m @ inv)
+        a = u @ (np.clip(sv, *STRETCH_LIMITS)[..., None] * vt)
+        return np.where(ok[:, None, None], a, fallback)
 
     def _rotate_rest(self, rot: np.ndarray, index: np.ndarray | None = None) -> np.ndarray:
         r = rot if index is None else rot[index]
@@ -361,6 +397,8 @@ class ARAPDeformation(Deformation):
         if self.solver is None:
             raise ValueError("this deformation keeps no solver to re-fit with")
         s = self.solver
+        if s.stretch is not None:  # a stretch zone belongs to the fit that found it
+            s = replace(s, stretch=None)
         before_xy = np.asarray(before_xy, np.float64).reshape(-1, 2)
         c = np.ones(len(before_xy)) if confidence is None else np.asarray(confidence, np.float64)
         if not (s.handles_xy.shape == before_xy.shape and np.array_equal(s.handles_xy, before_xy)
@@ -370,6 +408,62 @@ class ARAPDeformation(Deformation):
         x, n_iter = s.solve(after_xy, x0=self.deformed, iterations=iterations, tol=tol,
                             progress=progress, cancel=cancel)
         return ARAPDeformation(self.mesh, x, s, n_iter)
+
+
+def stretch_at_tear(
+    deformation: ARAPDeformation,
+    removed: np.ndarray,
+    after_xy: np.ndarray,
+    distance: float,
+    *,
+    scale: int = 1,
+    iterations: int = 100,
+    tol: float = 0.02,
+    cancel: CancelArg = None,
+) -> ARAPDeformation:
+    """Fit again, letting the cells near removed wool stretch and shear.
+
+    Wool stretches where it tore (25-70 px along the pull on the rig's pairs, a
+    third of its length on generated ones), which a rigid cell cannot follow: the
+    map falls short there and the skirting line moves into the removed wool.
+    Vertices within ``distance`` px of ``removed`` get an as-affine-as-possible
+    local step (:attr:`ARAPSolver.stretch`); the fit starts from ``deformation``,
+    on its factorised system.
+
+    Parameters
+    ----------
+    deformation : ARAPDeformation
+        A fit that keeps its solver.
+    removed : (H', W') bool
+        Removed wool of that fit, every ``scale``-th before pixel.
+    after_xy : (M, 2)
+        The handles' after positions (the targets ``deformation`` was solved for).
+    distance : float
+        Zone half width, full-resolution px.
+
+    Returns
+    -------
+    ARAPDeformation
+        ``deformation`` itself when no vertex is that close to removed wool.
+    """
+    if deformation.solver is None:
+        raise ValueError("this deformation keeps no solver to re-fit with")
+    removed = np.ascontiguousarray(removed, dtype=np.uint8)
+    if not removed.any():
+        return deformation
+    k = max(1, int(scale))
+    away = cv2.distanceTransform(1 - removed, cv2.DIST_L2, 5) * k
+    v = np.rint(deformation.mesh.vertices / k).astype(np.int64)
+    h, w = removed.shape
+    inside = (v[:, 0] >= 0) & (v[:, 1] >= 0) & (v[:, 0] < w) & (v[:, 1] < h)
+    zone = np.zeros(len(v), bool)
+    zone[inside] = away[v[inside, 1], v[inside, 0]] <= distance
+    if not zone.any():
+        return deformation
+    solver = replace(deformation.solver, stretch=zone)
+    x, n_iter = solver.solve(after_xy, x0=deformation.deformed, iterations=iterations, tol=tol,
+                             cancel=cancel)
+    return ARAPDeformation(deformation.mesh, x, solver, deformation.iterations + n_iter)
 
 
 def fit_arap(
