@@ -57,6 +57,9 @@ __all__ = [
 FIT_STAGES = ("segment", "deform", "map", "skirting")
 """Progress stages of :func:`fit`, in order."""
 
+_ZONE_SCALE = 4
+"""The stretch zone of :func:`fit_and_map` is found on every 4th before pixel."""
+
 
 @dataclass
 class RegistrationResult:
@@ -298,9 +301,9 @@ def fit_and_map(
     progress: ProgressCallback | None = None,
     cancel: CancelArg = None,
 ) -> tuple[Deformation, MappedWool]:
-    """:func:`fit_deformation`, then :func:`map_wool`; with ``deform.tear_stretch_px``
-    an ARAP fit is fitted again with the cells near its removed wool free to stretch
-    (:func:`woolview.deform.stretch_at_tear`) and mapped again.
+    """:func:`fit_deformation`, then :func:`map_wool`. With ``deform.tear_stretch_px``
+    an ARAP fit is first mapped coarsely and fitted again with the cells near its
+    removed wool free to stretch (:func:`woolview.deform.stretch_at_tear`).
 
     Parameters are those of :func:`fit_deformation` and :func:`map_wool`;
     ``stretch=False`` leaves the second fit out (a quick preview).
@@ -310,21 +313,18 @@ def fit_and_map(
         deformation = fit_deformation(correspondences, before_mask, config,
                                       warm_start=warm_start, iterations=iterations, tol=tol,
                                       progress=progress, cancel=cancel)
+        zone = config.deform.tear_stretch_px
+        if (stretch and zone > 0 and isinstance(deformation, ARAPDeformation)
+                and deformation.solver is not None):
+            # the first fit's removed wool, every 4th pixel (enough for a zone this wide)
+            coarse = map_wool(deformation, before_mask, after_mask, config.skirting,
+                              scale=max(int(scale), _ZONE_SCALE), cancel=cancel)
+            deformation = stretch_at_tear(
+                deformation, coarse.removed, _usable(correspondences, config)[1], zone,
+                scale=coarse.scale, iterations=config.deform.iterations if iterations is None
+                else iterations, tol=config.deform.tol if tol is None else tol, cancel=cancel)
     wool = map_wool(deformation, before_mask, after_mask, config.skirting, scale=scale,
                     timings=t, progress=progress, cancel=cancel)
-    zone = config.deform.tear_stretch_px
-    if (stretch and zone > 0 and isinstance(deformation, ARAPDeformation)
-            and deformation.solver is not None and wool.removed.any()):
-        # timed without progress: the stages were reported done by the first fit
-        with timed(t, "deform", None, cancel):
-            stretched = stretch_at_tear(
-                deformation, wool.removed, _usable(correspondences, config)[1], zone,
-                scale=wool.scale, iterations=config.deform.iterations if iterations is None
-                else iterations, tol=config.deform.tol if tol is None else tol, cancel=cancel)
-        if stretched is not deformation:
-            deformation = stretched
-            wool = map_wool(deformation, before_mask, after_mask, config.skirting, scale=scale,
-                            timings=t, cancel=cancel)
     return deformation, wool
 
 

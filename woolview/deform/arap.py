@@ -81,7 +81,29 @@ class ARAPSolver:
     """Vertices (bool, ``(V,)``) whose cells may stretch and shear as well as rotate
     (an as-affine-as-possible local step, singular values held in
     :data:`STRETCH_LIMITS`); None: none. The global step's matrix does not depend
-    on it, so a solver with a stretch zone shares the factorisation."""
+    on it, so a solver with a stretch zone shares the factorisation (make one with
+    :meth:`with_stretch`)."""
+    _stretch_rest: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(
+        default=None, repr=False)
+
+    def with_stretch(self, zone: np.ndarray | None) -> "ARAPSolver":
+        """This solver with the stretch zone ``zone`` (None: rigid cells everywhere)."""
+        if zone is None or not np.any(zone):
+            return replace(self, stretch=None, _stretch_rest=None)
+        zone = np.asarray(zone, bool)
+        index = np.nonzero(zone)[0]
+        n = self.mesh.n_vertices
+        e, w = self.rest_edges, self.edge_w
+        q00 = np.bincount(self.edge_i, w * e[:, 0] * e[:, 0], n)[index]
+        q01 = np.bincount(self.edge_i, w * e[:, 0] * e[:, 1], n)[index]
+        q11 = np.bincount(self.edge_i, w * e[:, 1] * e[:, 1], n)[index]
+        det = q00 * q11 - q01 * q01
+        ok = det > 1e-9 * np.maximum(q00 + q11, 1e-12) ** 2
+        safe = np.where(ok, det, 1.0)
+        inv = np.empty((len(index), 2, 2))
+        inv[:, 0, 0], inv[:, 1, 1] = q11 / safe, q00 / safe
+        inv[:, 0, 1] = inv[:, 1, 0] = -q01 / safe
+        return replace(self, stretch=zone, _stretch_rest=(index, inv, ok))
 
     @property
     def n_handles(self) -> int:
@@ -103,33 +125,18 @@ class ARAPSolver:
             num = rot[:, 0, 0] * (s00 + s11) + rot[:, 1, 0] * (s01 - s10)
             den = np.bincount(self.edge_i, w * (e**2).sum(axis=1), n)
             rot *= np.clip(num / np.maximum(den, 1e-12), 0.2, 5.0)[:, None, None]
-        if self.stretch is not None and self.stretch.any():
-            zone = np.nonzero(self.stretch)[0]
-            rot[zone] = self._affine_step(zone, [[s00, s10], [s01, s11]], rot[zone])
+        if self.stretch is not None:
+            if self._stretch_rest is None:
+                raise ValueError("make a stretch zone with ARAPSolver.with_stretch")
+            zone, inv, ok = self._stretch_rest
+            # best linear map A = (sum w d e^T)(sum w e e^T)^-1, stretch clipped
+            m = np.empty((len(zone), 2, 2))
+            m[:, 0, 0], m[:, 0, 1] = s00[zone], s10[zone]
+            m[:, 1, 0], m[:, 1, 1] = s01[zone], s11[zone]
+            u, sv, vt = np.linalg.svd(m @ inv)
+            a = u @ (np.clip(sv, *STRETCH_LIMITS)[..., None] * vt)
+            rot[zone] = np.where(ok[:, None, None], a, rot[zone])
         return rot
-
-    def _affine_step(self, zone: np.ndarray, sums: list, fallback: np.ndarray) -> np.ndarray:
-        """Best linear map per ``zone`` vertex: ``A = (sum w d e^T)(sum w e e^T)^-1``,
-        its singular values clipped to :data:`STRETCH_LIMITS` (``fallback`` where the
-        rest edges do not span the plane)."""
-        n = self.mesh.n_vertices
-        e, w = self.rest_edges, self.edge_w
-        q00 = np.bincount(self.edge_i, w * e[:, 0] * e[:, 0], n)[zone]
-        q01 = np.bincount(self.edge_i, w * e[:, 0] * e[:, 1], n)[zone]
-        q11 = np.bincount(self.edge_i, w * e[:, 1] * e[:, 1], n)[zone]
-        m = np.empty((len(zone), 2, 2))
-        # sums[a][b] = sum w e_b d_a over each vertex's edges (as the rotation's)
-        m[:, 0, 0], m[:, 0, 1] = sums[0][0][zone], sums[0][1][zone]
-        m[:, 1, 0], m[:, 1, 1] = sums[1][0][zone], sums[1][1][zone]
-        det = q00 * q11 - q01 * q01
-        ok = det > 1e-9 * np.maximum(q00 + q11, 1e-12) ** 2
-        inv = np.empty((len(zone), 2, 2))
-        safe = np.where(ok, det, 1.0)
-        inv[:, 0, 0], inv[:, 1, 1] = q11 / safe, q00 / safe
-        inv[:, 0, 1] = inv[:, 1, 0] = -q01 / safe
-        u, sv, vt = np.linalg.svd(m @ inv)
-        a = u @ (np.clip(sv, *STRETCH_LIMITS)[..., None] * vt)
-        return np.where(ok[:, None, None], a, fallback)
 
     def _rotate_rest(self, rot: np.ndarray, index: np.ndarray | None = None) -> np.ndarray:
         r = rot if index is None else rot[index]
@@ -398,7 +405,7 @@ class ARAPDeformation(Deformation):
             raise ValueError("this deformation keeps no solver to re-fit with")
         s = self.solver
         if s.stretch is not None:  # a stretch zone belongs to the fit that found it
-            s = replace(s, stretch=None)
+            s = s.with_stretch(None)
         before_xy = np.asarray(before_xy, np.float64).reshape(-1, 2)
         c = np.ones(len(before_xy)) if confidence is None else np.asarray(confidence, np.float64)
         if not (s.handles_xy.shape == before_xy.shape and np.array_equal(s.handles_xy, before_xy)
@@ -460,7 +467,7 @@ def stretch_at_tear(
     zone[inside] = away[v[inside, 1], v[inside, 0]] <= distance
     if not zone.any():
         return deformation
-    solver = replace(deformation.solver, stretch=zone)
+    solver = deformation.solver.with_stretch(zone)
     x, n_iter = solver.solve(after_xy, x0=deformation.deformed, iterations=iterations, tol=tol,
                              cancel=cancel)
     return ARAPDeformation(deformation.mesh, x, solver, deformation.iterations + n_iter)

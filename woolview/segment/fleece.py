@@ -178,13 +178,16 @@ def refine_edge(
     A reduced-resolution cut lies outside the wool's true edge (partly covered
     pixels average above a low threshold, and fibre tips poking out widen it), by
     1 to 1.7 px on generated pairs, where the edge is known; on the rig photos
-    this moves the edge inwards by 0.5 to 2 px. Within ``band`` px of the edge a pixel is fleece where the
-    (lightly smoothed) feature is nearer the local fleece level than the local
-    background level: those are the feature's Gaussian-weighted means (``sigma``
-    px) over the fleece and background more than ``band`` px from the edge.
-    Fibre tips thinner than ``2 * tip_radius + 1`` px are then opened away.
-    Where the two levels differ by less than ``min_contrast`` (0-255 units) or one
-    of them has no support nearby, the mask is left as it is.
+    this moves the edge inwards by 0.5 to 2 px. Within ``band`` px of the edge a
+    pixel of the mask stays fleece where the (lightly smoothed) feature is above
+    halfway between the local fleece and background levels: the feature's
+    Gaussian-weighted means (``sigma`` px) over the fleece and the background more
+    than ``band`` px from the edge. Fibre tips thinner than ``2 * tip_radius + 1``
+    px are then opened away. The edge only moves inwards: nothing outside the
+    mask is added, so an object beside the fleece (a rail as bright as wool)
+    cannot join it. Where the fleece level is not above the background level by
+    ``min_contrast`` (0-255 units), or one of them has no support nearby, the
+    mask is left as it is.
 
     Parameters
     ----------
@@ -200,25 +203,34 @@ def refine_edge(
         One connected, hole-free region (holes of at least ``min_hole_area`` px
         kept, as in :func:`segment_fleece`), unchanged outside the band.
     """
-    f = np.asarray(feature, np.float32)
+    f = np.ascontiguousarray(feature, dtype=np.uint8)
     m8 = np.ascontiguousarray(mask, dtype=np.uint8)
-    d_in = cv2.distanceTransform(m8, cv2.DIST_L2, 5)
-    d_out = cv2.distanceTransform(1 - m8, cv2.DIST_L2, 5)
-    near = (d_in <= band) & (d_out <= band)
-    if not near.any():
-        return mask
-    level_in, support_in = _local_level(f, d_in > band, sigma)
-    level_out, support_out = _local_level(f, d_out > band, sigma)
-    ok = near & (support_in > 0.02) & (support_out > 0.02)
-    ok &= level_in - level_out >= min_contrast
-    fs = cv2.GaussianBlur(f, (0, 0), 0.7)
-    out = np.asarray(mask, bool).copy()
-    out[ok] &= fs[ok] > 0.5 * (level_in[ok] + level_out[ok])
+    r = max(1, int(round(band)))
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    core_in = cv2.erode(m8, disk, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    grown = cv2.dilate(m8, disk, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    near = cv2.subtract(grown, core_in)  # 1 within the band of the edge
+    if not cv2.countNonZero(near):
+        return np.asarray(mask, bool)
+    level_in, support_in = _local_level(f, core_in, sigma)
+    level_out, support_out = _local_level(f, 1 - grown, sigma)
+    threshold = 0.5 * (level_in + level_out)
+    ok = (support_in > 0.02) & (support_out > 0.02) & (level_in - level_out >= min_contrast)
+    # NaN where the mask is left as it is: no feature value is above it
+    threshold[~ok] = np.nan
+    h, w = f.shape
+    threshold = cv2.resize(threshold, (w, h), interpolation=cv2.INTER_LINEAR)
+    fs = cv2.GaussianBlur(f, (0, 0), 0.7).astype(np.float32)
+    dark = cv2.compare(fs, threshold, cv2.CMP_LE)  # 255 below halfway (never on NaN)
+    drop = cv2.bitwise_and(dark, dark, mask=near)
+    out = cv2.bitwise_and(m8, m8, mask=cv2.bitwise_not(drop))
     if tip_radius > 0:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * tip_radius + 1,) * 2)
-        opened = cv2.morphologyEx(out.view(np.uint8), cv2.MORPH_OPEN, k).view(bool)
-        out = np.where(ok, opened, out)
-    out = _largest_component(out)
+        opened = cv2.morphologyEx(out, cv2.MORPH_OPEN, k)
+        # open only where the edge was placed again (the band, with contrast)
+        placed = cv2.bitwise_and(near, (~np.isnan(threshold)).view(np.uint8))
+        out = np.where(placed.view(bool), opened, out)
+    out = _largest_component(out.view(bool))
     if not out.any():
         return np.asarray(mask, bool)
     return _fill_holes(out, min_hole_area)
@@ -233,19 +245,16 @@ def _edge_feature(rgb: np.ndarray, kind: str) -> np.ndarray:
 
 
 def _local_level(f: np.ndarray, where: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """Gaussian-weighted mean of ``f`` over ``where`` and the weight's density, both
-    computed at a quarter resolution and brought back to ``f``'s shape."""
+    """Gaussian-weighted mean of uint8 ``f`` over the pixels where uint8 ``where`` is 1,
+    and the density of those pixels, both at a quarter resolution (float32)."""
     h, w = f.shape
     s = 0.25 if min(h, w) >= 64 else 1.0
-    weight = where.astype(np.float32)
     size = (max(1, round(w * s)), max(1, round(h * s)))
-    num = cv2.GaussianBlur(cv2.resize(f * weight, size, interpolation=cv2.INTER_AREA),
-                           (0, 0), sigma * s)
-    den = cv2.GaussianBlur(cv2.resize(weight, size, interpolation=cv2.INTER_AREA),
-                           (0, 0), sigma * s)
-    level = num / np.maximum(den, 1e-6)
-    return (cv2.resize(level, (w, h), interpolation=cv2.INTER_LINEAR),
-            cv2.resize(den, (w, h), interpolation=cv2.INTER_LINEAR))
+    num = cv2.resize(cv2.multiply(f, where, dtype=cv2.CV_32F), size, interpolation=cv2.INTER_AREA)
+    den = cv2.resize(where.astype(np.float32), size, interpolation=cv2.INTER_AREA)
+    num = cv2.GaussianBlur(num, (0, 0), sigma * s)
+    den = cv2.GaussianBlur(den, (0, 0), sigma * s)
+    return num / np.maximum(den, 1e-6), den
 
 
 def detect_background(image: np.ndarray) -> str:
