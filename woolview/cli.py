@@ -144,12 +144,20 @@ def _build_config(preset_name: str, detector: Optional[str], filter_: Optional[s
     return cfg.with_overrides(overrides) if overrides else cfg
 
 
-def _run(pair, cfg, out: Path, quiet: bool, extra_report: dict | None = None):
+def _run(pair, cfg, out: Path, quiet: bool, extra_report: dict | None = None,
+         on_stage: dict[str, Callable[[], None]] | None = None):
+    """Register and save; ``on_stage`` maps a stage to what to start when it starts."""
     from .outputs import save_result
     from .pipeline import register
 
+    hooks = dict(on_stage or {})
     with _StageProgress(enabled=not quiet) as bar:
-        result = register(pair, cfg, progress=bar)
+        def progress(stage: str, fraction: float) -> None:
+            if stage in hooks:
+                hooks.pop(stage)()
+            bar(stage, fraction)
+
+        result = register(pair, cfg, progress=progress)
     paths = save_result(result, pair, out, extra_report=extra_report)
     return result, paths
 
@@ -200,15 +208,17 @@ def register(
     with ThreadPoolExecutor(max_workers=1) as helper:
         # The photos are decoded (OpenCV, without the GIL) while this thread imports
         # the configuration, the stages and the outputs; then the helper loads the
-        # filter's compiled loops while the registration segments and detects.
+        # filter's compiled loops (Python, with the GIL) while the registration
+        # detects features (OpenCV, without it), not while it segments.
         loading = helper.submit(load_pair, before, after)
         cfg = _build_config(preset_name, detector, filter_, deform, config_file, seed)
         _import_register_modules()
+        hooks = {}
         if cfg.deform.method != "none" and cfg.filter.method == "arap":
-            helper.submit(_load_filter_kernels)
+            hooks["features"] = lambda: helper.submit(_load_filter_kernels)
         with _output_folder(out, inputs=(before, after)):
             pair = loading.result()
-            result, paths = _run(pair, cfg, out, quiet)
+            result, paths = _run(pair, cfg, out, quiet, on_stage=hooks)
     s = result.summary()
     c = s["counts"]
     dense = f" + {c['dense_matches']} dense" if c.get("dense_matches") else ""
