@@ -3,9 +3,9 @@
 Plain Python on top of the library (no Qt): :class:`SolveEngine` keeps the
 current deformation of a session and answers :class:`SolveRequest` s, which the
 app's solve worker sends it one at a time. Each solve is the library's own
-:func:`woolview.fitting.fit_and_map` warm-started from the current
-deformation (with the pipeline's second, stretching fit near the tear where the
-configuration asks for it, left out of previews): moving a handle's after end re-solves the factorised ARAP system,
+:func:`woolview.fitting.fit_and_map` warm-started from the current deformation
+(with the pipeline's second, stretching fit near the tear, left out of
+previews): moving a handle's after end re-solves the factorised ARAP system,
 any other edit rebuilds it on the same mesh (``ARAPDeformation.refit``); other
 models are fitted anew.
 
@@ -183,8 +183,8 @@ class SolveEngine:
             timings=seconds, cancel=cancel)
         seconds["solve"] = seconds.pop("deform", time.perf_counter() - t)
         reused = (isinstance(deformation, ARAPDeformation) and isinstance(previous, ARAPDeformation)
-                  and deformation.solver is not None and previous.solver is not None
-                  and deformation.solver._lu is previous.solver._lu)
+                  and deformation.solver is not None
+                  and deformation.solver.shares_system(previous.solver))
         n_iter = getattr(deformation, "iterations", 0)
         self.deformation = deformation
         check_cancel(cancel)

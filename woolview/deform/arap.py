@@ -105,6 +105,11 @@ class ARAPSolver:
         inv[:, 0, 1] = inv[:, 1, 0] = -q01 / safe
         return replace(self, stretch=zone, _stretch_rest=(index, inv, ok))
 
+    def shares_system(self, other: "ARAPSolver | None") -> bool:
+        """Whether ``other`` solves with this solver's factorised global step (the same
+        handles on the same mesh; stretch zones may differ)."""
+        return other is not None and other._lu is self._lu
+
     @property
     def n_handles(self) -> int:
         return self.handles_b.shape[0]

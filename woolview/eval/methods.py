@@ -19,7 +19,7 @@ from ..core.config import PRESETS, RegistrationConfig, preset
 from ..core.errors import ConfigError
 from ..core.progress import CancelArg
 from ..core.types import ImagePair, Matches
-from ..segment import segment_fleece
+from ..fitting import fleece_masks
 from ..skirting import removed_mask
 
 IDENTITY = "identity"
@@ -105,13 +105,7 @@ class MaskCache:
     def get(self) -> tuple[np.ndarray, np.ndarray]:
         if self._masks is None:
             t = time.perf_counter()
-            sc = self.config.segment
-            self._masks = (
-                segment_fleece(self.pair.before, background=sc.background, scale=sc.scale,
-                               edge_band=sc.edge_band),
-                segment_fleece(self.pair.after, background=sc.background, scale=sc.scale,
-                               edge_band=sc.edge_band),
-            )
+            self._masks = fleece_masks(self.pair, self.config.segment)
             self.seconds = time.perf_counter() - t
         return self._masks
 
