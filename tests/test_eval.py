@@ -109,6 +109,14 @@ def test_evaluation_end_to_end(synthetic_dataset, monkeypatch):
     assert len(rows) == 8 and {r["method"] for r in rows} >= {"identity", "sparse"}
     md = summary_markdown(ev)
     assert "| sparse |" in md and "Failures" in md and "boom" in md
+    # the generated marker photos are their unmarked photos with pins painted on: moving
+    # the markers onto the unmarked photos keeps nearly all of them where they were
+    assert ev.has_unmarked and set(ev.unmarked_shifts) == set(ev.ground_truth)
+    for s in ev.unmarked_shifts.values():
+        assert s["kept"] >= 0.9 * s["of"] and s["before_median_px"] < 0.5
+    on = ev.on_unmarked_photos()
+    assert on.methods == ev.methods and not on.has_unmarked
+    assert abs(on.pooled("sparse")["median_px"] - sparse["median_px"]) < 0.5
 
 
 def test_cancel_stops_the_whole_evaluation(synthetic_dataset, monkeypatch):
@@ -169,7 +177,9 @@ def test_report_and_cli(synthetic_dataset, tmp_path):
               "ablation_detectors/detectors.md"]:
         assert (out / f).is_file(), f
     pooled = json.loads((out / "pooled.json").read_text())
-    assert set(pooled) == {"methods", "detectors", "synthetic"}
+    assert set(pooled) == {"methods", "methods_unmarked_photos", "detectors", "synthetic"}
+    assert (out / "unmarked" / "results.csv").is_file()
+    assert "against the truth on the unmarked photos" in (out / "summary.md").read_text()
     assert "Synthetic pairs with exact truth" in (out / "summary.md").read_text()
     assert "Detectors" in (out / "summary.md").read_text()
     bad = CliRunner().invoke(app, ["eval", str(synthetic_dataset), "-o", str(out), "--methods",

@@ -20,6 +20,7 @@ from woolview.markers import (
     load_marker_truth,
     match_markers,
 )
+from woolview.markers.unmarked import marker_shift, unmarked_truth
 
 DATASET = Path(__file__).resolve().parents[1].parent / "shared" / "fleece_dataset"
 
@@ -331,3 +332,47 @@ def test_marker_truth_from_photos_in_memory() -> None:
     corr = load_marker_truth(dp, clean=(clean, clean), marked=(image, image))
     assert len(corr) >= 10 and corr.n_matched == len(corr)
     np.testing.assert_allclose(corr.after_xy, corr.before_xy, atol=1e-6)
+
+
+def _shifted(image: np.ndarray, shift: tuple[float, float]) -> np.ndarray:
+    """``image`` whose content at x lies at x + shift."""
+    h, w = image.shape[:2]
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    return cv2.remap(image, gx - np.float32(shift[0]), gy - np.float32(shift[1]),
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def test_marker_shift_finds_how_the_wool_moved_under_the_pins() -> None:
+    """The unmarked photo is the marker photo's wool moved by a known shift: each marker
+    moves by it (the pin, missing from the unmarked photo, does not pull it)."""
+    image, clean, xy, _, _ = _scene(1)
+    inner = (xy[:, 0] > 40) & (xy[:, 0] < 600) & (xy[:, 1] > 40) & (xy[:, 1] < 360)
+    got = marker_shift(image, _shifted(clean, (3.4, -2.2)), xy[inner])
+    assert got.reliable.all()
+    err = np.hypot(*(got.shift - (3.4, -2.2)).T)
+    assert np.median(err) < 0.3 and err.max() < 0.8, np.round(err, 2)
+    still = marker_shift(image, clean, xy[inner])
+    assert np.median(np.hypot(*still.shift.T)) < 0.2
+    none = marker_shift(image, clean, np.full((2, 2), np.nan))
+    assert not none.reliable.any() and np.isnan(none.shift).all()
+    with pytest.raises(ValueError, match="differs|px"):
+        marker_shift(image, clean[:-8], xy)
+
+
+def test_unmarked_truth_moves_both_ends_and_keeps_removed_markers() -> None:
+    image, clean, xy, colours, _ = _scene(2)
+    inner = (xy[:, 0] > 40) & (xy[:, 0] < 600) & (xy[:, 1] > 40) & (xy[:, 1] < 360)
+    xy, colours = xy[inner], colours[inner]
+    removed = np.zeros(len(xy), bool)
+    removed[:3] = True
+    after_xy = np.where(removed[:, None], np.nan, xy)
+    truth = MarkerCorrespondences(xy, after_xy, colours, removed, np.empty(0, int))
+    moved, kept = unmarked_truth(truth, (image, image),
+                                 (_shifted(clean, (2.0, 1.0)), _shifted(clean, (-3.0, 0.5))))
+    assert kept.all() and len(moved) == len(truth)
+    assert moved.removed[:3].all() and np.isnan(moved.after_xy[:3]).all()
+    np.testing.assert_allclose(moved.before_xy - xy, np.tile((2.0, 1.0), (len(xy), 1)), atol=0.8)
+    seen = ~removed
+    np.testing.assert_allclose(moved.after_xy[seen] - xy[seen],
+                               np.tile((-3.0, 0.5), (seen.sum(), 1)), atol=0.8)
+    assert list(moved.colour) == list(colours)

@@ -22,6 +22,7 @@ from .runner import (
     per_fleece_markdown,
     results_csv,
     summary_markdown,
+    unmarked_markdown,
 )
 
 OVERLAY_METHODS_MAX = 4
@@ -30,7 +31,9 @@ OVERLAY_METHODS_MAX = 4
 def write_evaluation(evaluation: Evaluation, out: str | Path, *, title: str,
                      overlays: bool = True, overlay_methods: list[str] | None = None) -> dict:
     """results.csv, markers.csv (one row per scored marker), summary.md, violin plots and
-    per-pair marker overlays into ``out``."""
+    per-pair marker overlays into ``out``; where every pair has a marker truth moved onto
+    its unmarked photos, the same files scored against it (no overlays) into
+    ``out/unmarked``, and its tables appended to summary.md."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "results.csv", results_csv(evaluation))
@@ -53,8 +56,16 @@ def write_evaluation(evaluation: Evaluation, out: str | Path, *, title: str,
                                      out / "overlays" / f"{name.replace('/', '_')}.png")
             _added_matches_figures(evaluation, dp, after, out / "correspondences")
     pooled = {m: evaluation.pooled(m) for m in evaluation.methods}
+    result = {"summary": md, "pooled": pooled}
+    if evaluation.has_unmarked:
+        sub = write_evaluation(evaluation.on_unmarked_photos(), out / "unmarked",
+                               title=f"{title}, against the truth on the unmarked photos",
+                               overlays=False)
+        md += "\n" + "\n".join(unmarked_markdown(evaluation)) + "\n" + sub["summary"]
+        atomic_write_text(out / "summary.md", f"# {title}\n\n" + md.split("\n", 2)[2])
+        result.update(summary=md, pooled_unmarked=sub["pooled"])
     atomic_write_json(out / "pooled.json", pooled)
-    return {"summary": md, "pooled": pooled}
+    return result
 
 
 def _added_matches_figures(evaluation: Evaluation, dp: DatasetPair, after: np.ndarray,
@@ -114,6 +125,8 @@ def run_report(
     res = write_evaluation(main, out, title="Methods, pooled over all pairs", overlays=overlays)
     sections.append(res["summary"])
     results = {"methods": res["pooled"]}
+    if "pooled_unmarked" in res:
+        results["methods_unmarked_photos"] = res["pooled_unmarked"]
     for name in ablations:
         labels = ablation_methods(name)
         ev = evaluate(pairs, list(labels), progress=_sub(progress, name), cancel=cancel,

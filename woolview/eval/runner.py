@@ -19,7 +19,9 @@ from ..dense.model import held_out_model_path
 from ..executor import Executor, SerialExecutor, current_cancel, failure_message
 from ..io.dataset import DatasetPair
 from ..markers.match import MarkerCorrespondences
+from ..io.images import load_image
 from ..markers.truth import load_marker_truth
+from ..markers.unmarked import unmarked_truth
 from ..segment import edge_distance
 from ..refine.confidence import LOW_CONFIDENCE
 from .markers_error import (
@@ -47,6 +49,9 @@ class PairRun:
     n_putative: int | None = None
     n_edge_matches: int | None = None
     markers: MarkerErrors | None = None
+    markers_unmarked: MarkerErrors | None = None
+    """Scored against the marker truth moved onto the unmarked photos
+    (:mod:`woolview.markers.unmarked`), where the pair has one."""
     matches_after_xy: np.ndarray | None = None
     matches_before_xy: np.ndarray | None = None
     matches_origin: np.ndarray | None = None
@@ -62,6 +67,23 @@ class Evaluation:
     runs: list[PairRun]
     ground_truth: dict[str, object]
     pairs: dict[str, DatasetPair]
+    unmarked_truth: dict[str, object] = field(default_factory=dict)
+    """Per pair, the marker truth moved onto the unmarked photos."""
+    unmarked_shifts: dict[str, dict[str, float]] = field(default_factory=dict)
+    """Per pair, how far the markers moved: see :func:`marker_truth_task`."""
+
+    @property
+    def has_unmarked(self) -> bool:
+        """Every scored run also has a score against the truth on the unmarked photos."""
+        scored = [r for r in self.runs if r.ok and r.markers is not None]
+        return bool(scored) and all(r.markers_unmarked is not None for r in scored)
+
+    def on_unmarked_photos(self) -> "Evaluation":
+        """The same runs scored against the marker truth moved onto the unmarked photos."""
+        if not self.has_unmarked:
+            raise ValueError("not every run has a score against the truth on the unmarked photos")
+        runs = [replace(r, markers=r.markers_unmarked, markers_unmarked=None) for r in self.runs]
+        return Evaluation(self.methods, runs, dict(self.unmarked_truth), self.pairs)
 
     def by_method(self, method: str) -> list[PairRun]:
         return [r for r in self.runs if r.method == method]
@@ -116,6 +138,8 @@ class MethodJob:
     dense_model: Path | None = None
     on_output: Callable[[DatasetPair, object], None] | None = None
     """Only with an in-process executor: the full output never leaves a worker."""
+    unmarked: MarkerCorrespondences | None = None
+    """The truth moved onto the unmarked photos, when the pair has one."""
 
 
 def marker_truth_task(dp: DatasetPair) -> dict[str, object]:
@@ -123,15 +147,41 @@ def marker_truth_task(dp: DatasetPair) -> dict[str, object]:
 
     Returns
     -------
-    ``{"truth": MarkerCorrespondences}``, or ``{"error": message}`` when the pair's
-    photos or marker photos cannot be used.
+    ``{"truth": MarkerCorrespondences, "unmarked": MarkerCorrespondences or None,
+    "shifts": dict}``, or ``{"error": message}`` when the pair's photos or marker
+    photos cannot be used. ``unmarked`` is the truth moved onto the unmarked photos
+    (None when a marker photo differs in size from its unmarked photo); ``shifts``
+    says how many markers it holds (``kept`` of ``of``) and how far they moved
+    (``before_median_px``, ``after_median_px``, ``truth_change_median_px``: how much
+    the true displacement changed, over the kept markers seen after).
     """
     try:
         pair, _ = _loaded_pair(dp, _mtimes(dp))
-        return {"truth": load_marker_truth(dp, clean=(pair.before, pair.after),
-                                           cancel=current_cancel())}
+        clean = (pair.before, pair.after)
+        marked = None
+        if dp.before_markers is not None and dp.after_markers is not None:
+            marked = (load_image(dp.before_markers), load_image(dp.after_markers))
+        # without marker photos this raises the DatasetError that says which is missing
+        truth = load_marker_truth(dp, clean=clean, marked=marked, cancel=current_cancel())
     except WoolviewError as exc:
         return {"error": str(exc)}
+    if marked is None or any(m.shape[:2] != c.shape[:2] for m, c in zip(marked, clean)):
+        return {"truth": truth, "unmarked": None, "shifts": {}}
+    moved, kept = unmarked_truth(truth, marked, clean)
+    seen = ~moved.removed
+    b0, a0 = truth.before_xy[kept], truth.after_xy[kept]
+    change = np.linalg.norm((moved.after_xy - moved.before_xy) - (a0 - b0), axis=1)[seen]
+    shifts = {
+        "of": len(truth), "kept": int(kept.sum()),
+        "before_median_px": _median(np.linalg.norm(moved.before_xy - b0, axis=1)),
+        "after_median_px": _median(np.linalg.norm(moved.after_xy - a0, axis=1)[seen]),
+        "truth_change_median_px": _median(change),
+    }
+    return {"truth": truth, "unmarked": moved, "shifts": shifts}
+
+
+def _median(v: np.ndarray) -> float:
+    return float(np.median(v)) if len(v) else float("nan")
 
 
 def method_task(job: MethodJob) -> PairRun:
@@ -159,6 +209,9 @@ def method_task(job: MethodJob) -> PairRun:
         n_edge_matches=None if edge is None else int(edge.sum()),
         markers=marker_errors(out.map_x, out.map_y, out.removed, job.truth,
                               after_mask=out.after_mask, confidence=out.confidence),
+        markers_unmarked=None if job.unmarked is None else marker_errors(
+            out.map_x, out.map_y, out.removed, job.unmarked, after_mask=out.after_mask,
+            confidence=out.confidence),
         matches_before_xy=None if mt is None else mt.before_xy,
         matches_after_xy=None if mt is None else mt.after_xy,
         matches_origin=None if mt is None else mt.origin,
@@ -239,6 +292,8 @@ def evaluate(
                                 "(train them with woolview train-dense --leave-one-out)")
     runs: dict[tuple[str, str], PairRun] = {}
     truths: dict[str, object] = {}
+    unmarked: dict[str, object] = {}
+    shifts: dict[str, dict[str, float]] = {}
     total = max(1, len(pairs) * len(methods))
     try:
         sent = pairs if executor.in_process else [_travelling(dp) for dp in pairs]
@@ -250,8 +305,11 @@ def evaluate(
                     runs[(dp.name, m)] = PairRun(dp.name, m, False, 0.0, error=f"input: {error}")
             else:
                 truths[dp.name] = got["truth"]
+                if got.get("unmarked") is not None:
+                    unmarked[dp.name] = got["unmarked"]
+                    shifts[dp.name] = got["shifts"]
         jobs = [MethodJob(dp, m, truths[dp.name], models.get(dp.fleece),
-                          on_output if executor.in_process else None)
+                          on_output if executor.in_process else None, unmarked.get(dp.name))
                 for dp in sent if dp.name in truths for m in methods]
         for job, got in executor.map_unordered(method_task, jobs, cancel=cancel,
                                                label=lambda j: f"{j.pair.name} {j.method}"):
@@ -267,7 +325,9 @@ def evaluate(
         progress("done", 1.0)
     return Evaluation(list(methods), [runs[(dp.name, m)] for dp in pairs for m in methods],
                       {dp.name: truths[dp.name] for dp in pairs if dp.name in truths},
-                      {p.name: p for p in pairs})
+                      {p.name: p for p in pairs},
+                      {dp.name: unmarked[dp.name] for dp in pairs if dp.name in unmarked},
+                      {dp.name: shifts[dp.name] for dp in pairs if dp.name in shifts})
 
 
 CSV_FIELDS = [
@@ -414,7 +474,8 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
         "marker ||; 0.54 mm/px. Markers: scored markers (seen before and after); unscored: "
         "markers of the ground truth where the method's map is undefined (outside its before "
         "fleece), left out of every figure. Pinning and unpinning the markers shifts the wool against the "
-        "unmarked photos by ~5 px (median): that is the noise floor. Removed P / R: precision / recall of the removed mask at the markers "
+        "unmarked photos by ~5 px (median): that is the noise floor of these figures (the tables "
+        "against the truth on the unmarked photos, where there are any, take it out). Removed P / R: precision / recall of the removed mask at the markers "
         "seen before and not after. Matches: median kept correspondences per pair; edge "
         "matches: those within 50 px of the after-fleece edge. Edge markers: scored markers "
         f"whose after position lies within {EDGE_BAND_PX:.0f} px of the after-fleece edge "
@@ -482,6 +543,27 @@ def _elsewhere(evaluation: Evaluation, method: str) -> dict[str, float]:
           if r.ok and r.markers is not None and r.markers.edge_distance is not None]
     far = np.concatenate([e.error[~e.near_edge] for e in ok]) if ok else np.empty(0)
     return error_stats(far)
+
+
+def unmarked_markdown(evaluation: Evaluation) -> list[str]:
+    """Lines saying how far the markers moved onto the unmarked photos, per pair."""
+    if not evaluation.unmarked_shifts:
+        return []
+    lines = [
+        "### The marker truth moved onto the unmarked photos",
+        "",
+        "Each marker is moved by the optical flow of the wool around it from its marker photo "
+        "to the unmarked photo the registration ran on (`woolview.markers.unmarked`); markers "
+        "whose surroundings have too little consistent flow are left out.",
+        "",
+        "| pair | markers kept | before shift median px | after shift median px "
+        "| change of the true displacement median px |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for name, s in evaluation.unmarked_shifts.items():
+        lines.append(f"| {name} | {s['kept']} / {s['of']} | {_px(s['before_median_px'])} | "
+                     f"{_px(s['after_median_px'])} | {_px(s['truth_change_median_px'])} |")
+    return lines + [""]
 
 
 def fleece_of(pair: str) -> str:
