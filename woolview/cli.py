@@ -640,6 +640,12 @@ def eval_(
             f"  {m:<28} moved median {s['moved_median_px']:6.1f} px  p90 {s['moved_p90_px']:6.1f} px"
             f"  all median {s['median_px']:5.1f} px  failed {s['failed']}"
         )
+    if results.get("methods_unmarked_photos"):
+        out_console.print("against the marker truth moved onto the unmarked photos (unmarked/):")
+        for m, s in results["methods_unmarked_photos"].items():
+            out_console.print(
+                f"  {m:<28} moved median {s['moved_median_px']:6.1f} px  p90 "
+                f"{s['moved_p90_px']:6.1f} px  all median {s['median_px']:5.1f} px")
     if all(s["failed"] >= s["pairs"] for s in results["methods"].values()):
         n = len(found)
         _fail(f"no method succeeded on {'the pair' if n == 1 else f'any of the {n} pairs'}; "
