@@ -167,7 +167,7 @@ class DenseConfig(_Stage):
         "left (flaps that slid or tore loose), each followed by more growth (0: off)"
     )
     seed_spacing: float = Field(20.0, gt=0.0, description="at most one seed point per cell of this size")
-    seed_radius: int = Field(160, ge=1, le=512, description="half-width of the seed search window")
+    seed_radius: int = Field(320, ge=1, le=512, description="half-width of the seed search window")
     seed_step: int = Field(8, ge=1, le=32, description="spacing of the seed window positions")
     seed_bin_size: int | None = Field(
         None, ge=2, le=64, description="SIFT cell width of the seed search's descriptors "
