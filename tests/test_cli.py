@@ -133,3 +133,37 @@ def test_interrupt_before_the_command_runs_says_so(tmp_path, monkeypatch, capsys
         assert "Traceback" not in err
         assert not out.exists()
         monkeypatch.undo()
+
+
+def test_console_run_skips_only_a_clean_shutdown(tmp_path, monkeypatch):
+    """The console script leaves without the interpreter's shutdown only after a command
+    that finished cleanly; its output is flushed and its folder complete either way."""
+    import os
+    import subprocess
+    import sys
+
+    import woolview.cli as cli
+
+    monkeypatch.setattr(cli, "_finished_cleanly", True)
+    monkeypatch.delenv("WOOLVIEW_FULL_EXIT", raising=False)
+    monkeypatch.delitem(sys.modules, "coverage", raising=False)
+    assert cli._quick_exit_allowed(0) and cli._quick_exit_allowed(None)
+    assert not cli._quick_exit_allowed(2)
+    monkeypatch.setenv("WOOLVIEW_FULL_EXIT", "1")
+    assert not cli._quick_exit_allowed(0)
+    monkeypatch.setattr(cli, "_finished_cleanly", False)
+    monkeypatch.delenv("WOOLVIEW_FULL_EXIT")
+    assert not cli._quick_exit_allowed(0)
+
+    for full in ("", "1"):
+        out = tmp_path / f"out{full}"
+        env = {k: v for k, v in os.environ.items() if k != "WOOLVIEW_FULL_EXIT"}
+        if full:
+            env["WOOLVIEW_FULL_EXIT"] = full
+        proc = subprocess.run(
+            [sys.executable, "-m", "woolview.cli", "register", str(SAMPLE / "before.png"),
+             str(SAMPLE / "after.png"), "-o", str(out), "-q", "--preset", "rigid"],
+            cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.rstrip().splitlines()[-1].startswith(f"wrote {out}/")
+        assert load_result(out).manifest["files"]

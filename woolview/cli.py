@@ -10,6 +10,7 @@ nothing that succeeded); or ``error: interrupted`` and exit code 130 on Ctrl-C
 from __future__ import annotations
 
 import functools
+import os
 import signal
 import sys
 from collections.abc import Callable, Iterator
@@ -74,6 +75,22 @@ EXIT_INTERRUPTED = 130
 EXIT_TERMINATED = 143
 _interrupt_exit = EXIT_INTERRUPTED
 _interrupt_reported = False
+_finished_cleanly = False
+"""Set by a command whose every file is written and synced, that started no process and
+left no temporary behind: :func:`main` may then skip the interpreter's shutdown."""
+
+
+def _nothing_left_to_do() -> None:
+    global _finished_cleanly
+    _finished_cleanly = True
+
+
+def _quick_exit_allowed(code: object) -> bool:
+    """After a clean command, the interpreter's own shutdown (finalising numba, SciPy,
+    OpenCV and a few hundred thousand objects: about 0.4 s on 2 cores) does nothing the
+    user needs; ``WOOLVIEW_FULL_EXIT=1`` keeps it, and so does coverage measurement."""
+    return (code in (0, None) and _finished_cleanly
+            and not os.environ.get("WOOLVIEW_FULL_EXIT") and "coverage" not in sys.modules)
 
 
 def _fail(message: str) -> NoReturn:
@@ -229,6 +246,7 @@ def register(
     )
     names = [p.name for p in paths.values()] + ["manifest.json"]
     out_console.print(f"wrote {out}/ ({', '.join(names)})")
+    _nothing_left_to_do()
 
 
 @app.command()
@@ -255,6 +273,7 @@ def demo(
     out_console.print("distance from the sample's ground truth:")
     for line in _format_scores(scores):
         out_console.print(f"  {line}")
+    _nothing_left_to_do()
 
 
 @app.command()
@@ -894,6 +913,10 @@ def main(argv: list[str] | None = None) -> None:
             # (typer exits 130 without a word): nothing was touched
             _print_error("interrupted")
             raise SystemExit(_interrupt_exit) from None
+        if argv is None and _quick_exit_allowed(exc.code):
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(0)
         raise
     finally:
         if signal.getsignal(signal.SIGTERM) is _on_sigterm:
