@@ -198,3 +198,21 @@ def test_cells_near_the_tear_stretch_in_a_second_fit():
     far = sp.before_mask & ~near
     diff = np.hypot(stretched.map_x - rigid.map_x, stretched.map_y - rigid.map_y)[far]
     assert np.nanmedian(diff) < 0.3
+
+
+def test_pipeline_imports_only_the_first_stages_and_names_the_fit_stages():
+    """Importing the pipeline loads neither SciPy nor numba (a caller may import those on
+    another thread while the first stages run); its stage list ends with the fit's."""
+    import subprocess
+    import sys
+
+    from woolview.fitting import FIT_STAGES
+    from woolview.pipeline import STAGES
+
+    assert STAGES[-len(FIT_STAGES) + 1:] == FIT_STAGES[1:]
+    code = ("import sys, woolview.pipeline, woolview.outputs; "
+            "print(sorted(m for m in ('scipy', 'numba', 'skimage', 'woolview.fitting') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "[]"

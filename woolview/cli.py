@@ -161,35 +161,26 @@ def _build_config(preset_name: str, detector: Optional[str], filter_: Optional[s
     return cfg.with_overrides(overrides) if overrides else cfg
 
 
-def _run(pair, cfg, out: Path, quiet: bool, extra_report: dict | None = None,
-         on_stage: dict[str, Callable[[], None]] | None = None):
-    """Register and save; ``on_stage`` maps a stage to what to start when it starts."""
+def _run(pair, cfg, out: Path, quiet: bool, extra_report: dict | None = None):
+    """Register and save."""
     from .outputs import save_result
     from .pipeline import register
 
-    hooks = dict(on_stage or {})
     with _StageProgress(enabled=not quiet) as bar:
-        def progress(stage: str, fraction: float) -> None:
-            if stage in hooks:
-                hooks.pop(stage)()
-            bar(stage, fraction)
-
-        result = register(pair, cfg, progress=progress)
+        result = register(pair, cfg, progress=bar)
     paths = save_result(result, pair, out, extra_report=extra_report)
     return result, paths
 
 
-def _import_register_modules() -> None:
-    from . import outputs, pipeline  # noqa: F401
+def _preload(cfg) -> None:
+    """What a registration with ``cfg`` and its outputs need after matching, imported
+    on a helper thread (:func:`woolview.pipeline.preload`); a failure here is left for
+    the registration to meet."""
+    from .pipeline import preload
 
-
-def _load_filter_kernels() -> None:
-    """:func:`woolview.filtering.arap.load_kernels`, on a helper thread: a failure here
-    is left for the real filter to meet."""
+    preload(cfg)
     try:
-        from .filtering.arap import load_kernels
-
-        load_kernels()
+        from . import skirting  # noqa: F401
     except Exception:
         pass
 
@@ -224,18 +215,17 @@ def register(
 
     with ThreadPoolExecutor(max_workers=1) as helper:
         # The photos are decoded (OpenCV, without the GIL) while this thread imports
-        # the configuration, the stages and the outputs; then the helper loads the
-        # filter's compiled loops (Python, with the GIL) while the registration
-        # detects features (OpenCV, without it), not while it segments.
+        # the configuration and the first stages; then the helper imports the filter,
+        # the fit and the outputs' SciPy (Python, with the GIL) while the registration
+        # segments, detects and matches (mostly OpenCV, without it).
         loading = helper.submit(load_pair, before, after)
         cfg = _build_config(preset_name, detector, filter_, deform, config_file, seed)
-        _import_register_modules()
-        hooks = {}
-        if cfg.deform.method != "none" and cfg.filter.method == "arap":
-            hooks["features"] = lambda: helper.submit(_load_filter_kernels)
+        from . import outputs, pipeline  # noqa: F401  (the light part of both)
+
+        helper.submit(_preload, cfg)
         with _output_folder(out, inputs=(before, after)):
             pair = loading.result()
-            result, paths = _run(pair, cfg, out, quiet, on_stage=hooks)
+            result, paths = _run(pair, cfg, out, quiet)
     s = result.summary()
     c = s["counts"]
     dense = f" + {c['dense_matches']} dense" if c.get("dense_matches") else ""

@@ -19,17 +19,13 @@ The three steps are public so that callers can stop early or resume:
 
 from __future__ import annotations
 
-import time
-from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Iterator
 
 import numpy as np
 
-from .core.config import RegistrationConfig, SegmentConfig, SkirtingConfig, as_config
+from .core.config import RegistrationConfig, SkirtingConfig, as_config
 from .core.errors import ConfigError, TooFewMatchesError
-from .core.progress import CancelArg, ProgressCallback, check_cancel, report
+from .core.progress import CancelArg, ProgressCallback, check_cancel, report, timed
 from .core.types import Features, ImagePair, Matches
 from .deform import (
     ARAPDeformation,
@@ -39,7 +35,7 @@ from .deform import (
     fit_arap,
     stretch_at_tear,
 )
-from .segment import segment_fleece
+from .segment import fleece_masks
 from .skirting import line_length, removed_mask, skirting_line, warp_to_before
 
 __all__ = [
@@ -177,32 +173,6 @@ class MappedWool:
     map_y: np.ndarray
     removed: np.ndarray
     skirting_line: list[np.ndarray]
-
-
-@contextmanager
-def timed(timings: dict[str, float], stage: str, progress: ProgressCallback | None,
-          cancel: CancelArg) -> Iterator[None]:
-    """Check ``cancel``, report ``stage`` 0 -> 1 and add its seconds to ``timings``."""
-    check_cancel(cancel)
-    report(progress, stage, 0.0)
-    t0 = time.perf_counter()
-    yield
-    timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t0
-    report(progress, stage, 1.0)
-
-
-def fleece_masks(pair: ImagePair, config: SegmentConfig | None = None
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """The before and after fleece masks of ``pair`` (:func:`woolview.segment.segment_fleece`),
-    found at the same time on two threads (OpenCV and numpy let go of the GIL). A
-    failure is the before photo's when both fail, as one after the other."""
-    sc = config or SegmentConfig()
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        masks = [pool.submit(segment_fleece, image, background=sc.background, scale=sc.scale,
-                             edge_band=sc.edge_band)
-                 for image in (pair.before, pair.after)]
-        before, after = (f.result() for f in masks)
-    return before, after
 
 
 def correspondence_weights(correspondences: Matches, config: RegistrationConfig) -> np.ndarray:

@@ -39,7 +39,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -47,7 +47,6 @@ import numpy as np
 from .core.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text, json_bytes
 from .core.errors import IncompleteResultError, OutputError
 from .core.types import ImagePair
-from .fitting import RegistrationResult
 from .io.images import save_image
 from .refine.confidence import (
     LOW_CONFIDENCE,
@@ -55,8 +54,10 @@ from .refine.confidence import (
     line_confidence,
     registration_confidence,
 )
-from .skirting import to_geojson
 from .viz import draw_confidence, draw_matches, draw_overlay
+
+if TYPE_CHECKING:
+    from .fitting import RegistrationResult
 
 __all__ = ["CONTRACT_FILES", "INCOMPLETE", "MANIFEST", "RESULT_FILES", "ResultFolder",
            "clean_temporaries", "claimed_output_dir", "load_registration_npz", "load_result",
@@ -281,6 +282,8 @@ def save_result(
         The folder cannot be written, or an output would overwrite one of the
         pair's photos.
     """
+    from .skirting import to_geojson  # SciPy and scikit-image: imported when needed
+
     out = prepare_output_dir(out_dir, inputs=(pair.before_path, pair.after_path))
     atomic_write_text(out / INCOMPLETE, _INCOMPLETE_TEXT)
     _unlink(out / MANIFEST)

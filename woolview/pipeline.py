@@ -4,6 +4,12 @@
 (+ simulate) (+ refine) + :func:`woolview.fitting.fit`. It is the single entry point of the command line,
 the batch tools, the evaluation and the desktop app; everything after the
 correspondences is the fit any caller of :mod:`woolview.fitting` gets.
+
+Importing this module loads only what the first stages need (segmentation, features
+and matching: NumPy and OpenCV); the filter, the fit and the confidence are imported
+where they are first used. So a caller can start a registration while another thread
+imports those (SciPy, numba: most of a second on 2 cores), as ``woolview register``
+does (:func:`preload`).
 """
 
 from __future__ import annotations
@@ -13,22 +19,27 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .core.config import RegistrationConfig, as_config
+from ._lazy import lazy_getattr
 from .core.errors import TooFewMatchesError
 from .core.progress import CancelArg, ProgressCallback
 from .core.types import ImagePair, Matches
+from .core.progress import timed
 from .features import detect_pair, match_features
-from .filtering import arap_filter, ransac_filter
-from .fitting import FIT_STAGES, RegistrationResult, fit, fit_deformation, fleece_masks, timed
-from .refine.confidence import confidence_summary, registration_confidence
+from .segment import fleece_masks
 
 if TYPE_CHECKING:
+    from .fitting import RegistrationResult
     from .refine.flow import FlowRefinement
 
 __all__ = ["OPTIONAL_STAGES", "STAGES", "RegistrationResult", "detection_scale",
-           "filter_matches", "register", "run_stages"]
+           "filter_matches", "preload", "register", "run_stages"]
 
+__getattr__ = lazy_getattr(__package__, {"RegistrationResult": ".fitting"})
+
+_FIT_STAGES = ("deform", "map", "skirting")
+""":data:`woolview.fitting.FIT_STAGES` after its ``segment`` (a test holds them equal)."""
 STAGES = ("segment", "features", "match", "filter", "dense", "physics", "refine",
-          *FIT_STAGES[1:])
+          *_FIT_STAGES)
 """Progress stages of :func:`register`, in order (``dense`` only when densifying,
 ``physics`` only when simulating, ``refine`` only when refining)."""
 OPTIONAL_STAGES = ("dense", "physics", "refine")
@@ -37,7 +48,7 @@ OPTIONAL_STAGES = ("dense", "physics", "refine")
 def run_stages(config: RegistrationConfig) -> tuple[str, ...]:
     """The progress stages :func:`register` reports for ``config``, in order."""
     if config.deform.method == "none":
-        return ("segment", *FIT_STAGES[1:])
+        return ("segment", *_FIT_STAGES)
     return tuple(s for s in STAGES if (s != "dense" or config.densify)
                  and (s != "physics" or config.simulate) and (s != "refine" or config.refine))
 
@@ -62,6 +73,8 @@ def filter_matches(putative: Matches, config: RegistrationConfig, *,
             f"only {n} putative matches (need at least {fc.min_matches}); "
             "are both photos of the same fleece?"
         )
+    from .filtering import arap_filter, ransac_filter
+
     if fc.method == "ransac":
         inliers, _ = ransac_filter(
             putative.before_xy, putative.after_xy, model=fc.ransac_model,
@@ -109,6 +122,8 @@ def register(
     before_mask, after_mask = masks
 
     if config.deform.method == "none":
+        from .fitting import fit
+
         result = fit(pair, Matches.empty(), config, masks=masks, timings=timings,
                      progress=progress, cancel=cancel)
         return _with_confidence(result, None, cancel)
@@ -121,6 +136,8 @@ def register(
         )
     with timed(timings, "match", progress, cancel):
         putative = match_features(fb, fa, ratio=fcfg.ratio, mutual=fcfg.mutual, seed=config.seed)
+    from .fitting import fit, fit_deformation
+
     with timed(timings, "filter", progress, cancel):
         inliers = filter_matches(putative, config, progress=progress, cancel=cancel)
     kept = putative.subset(inliers)
@@ -167,6 +184,8 @@ def _with_confidence(result: RegistrationResult, refinement: "FlowRefinement | N
                      cancel: CancelArg) -> RegistrationResult:
     """Fill in ``result.confidence`` (:mod:`woolview.refine.confidence`) and its summary
     (``stages["confidence"]``); its seconds are the timing ``confidence``."""
+    from .refine.confidence import confidence_summary, registration_confidence
+
     with timed(result.timings, "confidence", None, cancel):
         result.confidence = registration_confidence(result, refinement=refinement)
         result.stages["confidence"] = confidence_summary(
@@ -185,6 +204,7 @@ def _physics_stage(pair: ImagePair, correspondences: Matches,
     registration removed no wool has no tear to simulate: the stage adds nothing
     and says so."""
     from .core.errors import EmptyMaskError
+    from .fitting import fit
     from .physics.correspond import load_material, physics_correspondences
     from .physics.pull import RegistrationArrays
 
@@ -216,6 +236,7 @@ def _refine_stage(pair: ImagePair, correspondences: Matches,
     warps again and measures the flow again; only the last pass's correspondences are
     returned. The final fit then takes them with the others (cold, so that fitting the result's
     correspondences again gives the same registration)."""
+    from .fitting import fit_deformation
     from .refine import flow_refinement
 
     before_mask, after_mask = masks
@@ -228,3 +249,19 @@ def _refine_stage(pair: ImagePair, correspondences: Matches,
         out = flow_refinement(pair.before, pair.after, before_mask, after_mask, map_x, map_y,
                               config=config.flow, cancel=cancel)
     return out
+
+
+def preload(config: RegistrationConfig) -> None:
+    """Import what :func:`register` needs after matching for ``config`` (the filter and
+    its compiled loops, the fit, the confidence), to be run on a helper thread while
+    the registration segments, detects and matches. A failure here is left for the
+    registration itself to meet."""
+    try:
+        if config.deform.method != "none" and config.filter.method == "arap":
+            from .filtering.arap import load_kernels  # the first needed, the first loaded
+
+            load_kernels()
+        from . import fitting  # noqa: F401
+        from .refine import confidence  # noqa: F401
+    except Exception:
+        pass

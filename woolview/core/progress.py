@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import threading
-from typing import Callable, Protocol, Union
+import time
+from contextlib import contextmanager
+from typing import Callable, Iterator, Protocol, Union
 
 from .errors import Cancelled
 
@@ -58,3 +60,15 @@ def report(progress: ProgressCallback | None, stage: str, fraction: float) -> No
     """Call ``progress`` if given, clamping ``fraction`` to [0, 1]."""
     if progress is not None:
         progress(stage, min(1.0, max(0.0, float(fraction))))
+
+
+@contextmanager
+def timed(timings: dict[str, float], stage: str, progress: ProgressCallback | None,
+          cancel: CancelArg) -> Iterator[None]:
+    """Check ``cancel``, report ``stage`` 0 -> 1 and add its seconds to ``timings``."""
+    check_cancel(cancel)
+    report(progress, stage, 0.0)
+    t0 = time.perf_counter()
+    yield
+    timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t0
+    report(progress, stage, 1.0)

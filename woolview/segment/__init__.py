@@ -8,6 +8,7 @@ from .fleece import (
     refine_edge,
     segment_fleece,
 )
+from .masks import fleece_masks
 
-__all__ = ["BACKGROUNDS", "detect_background", "edge_distance", "mask_boundary", "refine_edge",
-           "segment_fleece"]
+__all__ = ["BACKGROUNDS", "detect_background", "edge_distance", "fleece_masks", "mask_boundary",
+           "refine_edge", "segment_fleece"]
