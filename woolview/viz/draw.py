@@ -141,9 +141,11 @@ def draw_confidence(before: np.ndarray, confidence: np.ndarray, *,
     on = np.isfinite(conf)
     if removed is not None:
         on &= ~np.asarray(removed, bool)
-    out = before.astype(np.float32) * 0.35
-    out[on] = before[on] * (1 - alpha) + confidence_colours(conf[on]) * alpha
-    return np.clip(out, 0, 255).astype(np.uint8)
+    # the colours of 256 confidence levels, looked up per pixel, blended by OpenCV
+    lut = np.round(confidence_colours(np.linspace(0.0, 1.0, 256, dtype=np.float32)))
+    level = cv2.convertScaleAbs(np.clip(np.nan_to_num(conf, nan=0.0), 0.0, 1.0), alpha=255.0)
+    tinted = cv2.addWeighted(before, 1.0 - alpha, lut.astype(np.uint8)[level], alpha, 0.0)
+    return np.where(on[..., None], tinted, cv2.convertScaleAbs(before, alpha=0.35))
 
 
 def draw_matches(
@@ -163,8 +165,8 @@ def draw_matches(
     ``max_lines`` of each kind are drawn (a random, repeatable subset).
     """
     h, w = before.shape[:2]
-    top = (before * 0.55).astype(np.uint8)
-    bottom = (after * 0.55).astype(np.uint8)
+    top = cv2.convertScaleAbs(before, alpha=0.55)
+    bottom = cv2.convertScaleAbs(after, alpha=0.55)
     rng = np.random.default_rng(seed)
     kept = np.asarray(kept, dtype=bool)
     thick = max(1, round(max(h, w) / 1500))
