@@ -85,7 +85,7 @@ class DeformConfig(_Stage):
         description="ARAP cells this close to the removed wool of a first fit may stretch and "
                     "shear (as-affine-as-possible) in a second fit, px (0: one rigid fit)")
     iterations: int = Field(100, ge=1, le=1000, description="max local-global / Gauss-Newton iterations")
-    tol: float = Field(0.02, gt=0.0, description="ARAP stop: largest vertex step, px")
+    tol: float = Field(0.05, gt=0.0, description="ARAP stop: largest vertex step, px")
     tps_smoothing: float = Field(10.0, ge=0.0, le=1e12)
     ed_node_spacing: float = Field(
         60.0, gt=1.0, le=2048.0, description="Embedded Deformation node grid pitch, px"
