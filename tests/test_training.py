@@ -160,3 +160,25 @@ def test_cancel_inside_a_pair_stops_the_training_set(monkeypatch):
     pair = DatasetPair("fleeceA", "00", None, None, before_markers="b.png", after_markers="a.png")
     with pytest.raises(Cancelled):
         build_training_set([pair, pair])
+
+
+def test_training_pair_takes_the_truth_moved_onto_the_unmarked_photos(tmp_path):
+    """``truth="unmarked"`` gives the same markers where the marker photos are their
+    unmarked photos with pins painted on (the generated dataset); an unknown truth is
+    refused before any work."""
+    from helpers import write_synthetic_dataset
+
+    from woolview.core.errors import WoolviewError
+    from woolview.io.dataset import discover_dataset
+    from woolview.training.dense import train_dense_model, training_pair
+
+    dp = discover_dataset(write_synthetic_dataset(tmp_path / "ds"))[0]
+    found = training_pair(dp)
+    moved = training_pair(dp, truth="unmarked")
+    assert len(moved.markers_before) >= 0.9 * len(found.markers_before)
+    d = np.linalg.norm(moved.markers_before[:, None] - found.markers_before[None], axis=2)
+    assert np.median(d.min(axis=1)) < 0.5
+    with pytest.raises(WoolviewError, match="unknown truth"):
+        training_pair(dp, truth="elsewhere")
+    with pytest.raises(WoolviewError, match="unknown truth"):
+        train_dense_model(tmp_path / "ds", tmp_path / "m.npz", truth="elsewhere")

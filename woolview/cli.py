@@ -758,6 +758,9 @@ def train_dense(
     leave_one_out: bool = typer.Option(
         False, "--leave-one-out", help="also write one model per fleece trained without it "
         "(<stem>_without_<fleece>.npz), for eval --held-out-models"),
+    truth: str = typer.Option(
+        "markers", help="markers: the markers as found; unmarked: moved onto the unmarked "
+        "photos by the wool's flow around them"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
 ) -> None:
     """Train the dense-match classifier from the marker ground truth (thesis 4.7.1)."""
@@ -768,7 +771,7 @@ def train_dense(
 
     with _StageProgress(enabled=not quiet) as bar:
         metrics = train_dense_model(dataset, out, val_fleeces=held, epochs=epochs, seed=seed,
-                                    leave_one_out=leave_one_out,
+                                    leave_one_out=leave_one_out, truth=truth,
                                     command=" ".join(["woolview", "train-dense", *sys.argv[2:]]),
                                     progress=bar)
     auc = metrics.get("validation", {}).get("auc", metrics.get("auc"))

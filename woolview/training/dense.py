@@ -109,7 +109,14 @@ class TrainingPair:
     markers_after: np.ndarray
 
 
-def training_pair(dp, *, config: Any = "sparse", cancel: CancelArg = None) -> TrainingPair:
+TRUTHS = ("markers", "unmarked")
+"""Where the training neighbours' positions come from: the markers as found in the marker
+photos, or that truth moved onto the unmarked photos the features are computed on
+(:func:`woolview.markers.unmarked.unmarked_truth`)."""
+
+
+def training_pair(dp, *, config: Any = "sparse", truth: str = "markers",
+                  cancel: CancelArg = None) -> TrainingPair:
     """Register a dataset pair with the sparse pipeline and read its marker ground truth.
 
     Parameters
@@ -117,12 +124,27 @@ def training_pair(dp, *, config: Any = "sparse", cancel: CancelArg = None) -> Tr
     dp : DatasetPair
     config : RegistrationConfig or preset name
         The sparse stage whose inliers become the training points.
+    truth : {"markers", "unmarked"}
+        See :data:`TRUTHS`.
     """
+    from ..io.images import load_image
     from ..markers.truth import load_marker_truth
+    from ..markers.unmarked import unmarked_truth
     from ..pipeline import register
 
+    if truth not in TRUTHS:
+        raise WoolviewError(f"unknown truth {truth!r}; choose from {', '.join(TRUTHS)}")
     pair = dp.load()
-    gt = load_marker_truth(dp, clean=(pair.before, pair.after), cancel=cancel)
+    if truth == "unmarked":
+        marked = (load_image(dp.before_markers), load_image(dp.after_markers))
+        gt = load_marker_truth(dp, clean=(pair.before, pair.after), marked=marked,
+                               cancel=cancel)
+        if any(m.shape[:2] != c.shape[:2] for m, c in zip(marked, (pair.before, pair.after))):
+            raise DatasetError(f"{dp.name}: a marker photo differs in size from its unmarked "
+                               "photo, so the markers cannot be moved onto it")
+        gt, _ = unmarked_truth(gt, marked, (pair.before, pair.after))
+    else:
+        gt = load_marker_truth(dp, clean=(pair.before, pair.after), cancel=cancel)
     r = register(pair, config, cancel=cancel)
     kept = ~np.asarray(gt.removed, bool)
     return TrainingPair(
@@ -306,6 +328,7 @@ def build_training_set(
     hard_radius: tuple[float, float] = DEFAULT_HARD_RADIUS,
     return_kinds: bool = False,
     skipped: list[dict[str, str]] | None = None,
+    truth: str = "markers",
     progress: ProgressCallback | None = None,
     cancel: CancelArg = None,
 ) -> tuple[np.ndarray, ...]:
@@ -324,6 +347,8 @@ def build_training_set(
     skipped : list, optional
         Receives ``{"pair", "reason"}`` for every pair that gave no samples
         (no marker images, or its registration or ground truth failed).
+    truth : {"markers", "unmarked"}
+        Where a dataset pair's marker positions come from (:data:`TRUTHS`).
     Other parameters: see :func:`training_samples`.
 
     Returns
@@ -344,7 +369,7 @@ def build_training_set(
                     skipped.append({"pair": p.name, "reason": "no marker images"})
                 continue
             try:
-                p = training_pair(p, cancel=cancel)
+                p = training_pair(p, truth=truth, cancel=cancel)
             except WoolviewError as exc:
                 warnings.warn(f"{p.name}: no training samples ({exc})", stacklevel=2)
                 if skipped is not None:
@@ -617,6 +642,7 @@ def train_dense_model(
     hard_fraction: float = 0.5,
     hard_radius: tuple[float, float] = DEFAULT_HARD_RADIUS,
     leave_one_out: bool = False,
+    truth: str = "markers",
     command: str | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelArg = None,
@@ -644,6 +670,8 @@ def train_dense_model(
 
     t0 = time.perf_counter()
     out_path = Path(out_path)
+    if truth not in TRUTHS:
+        raise WoolviewError(f"unknown truth {truth!r}; choose from {', '.join(TRUTHS)}")
     if out_path.suffix != ".npz":
         raise WoolviewError(f"dense model files end in .npz, not {out_path.suffix or 'nothing'}: "
                             f"{out_path}")
@@ -658,7 +686,7 @@ def train_dense_model(
         pairs, k=k, seed=seed, bin_size=bin_size, residual_scale=residual_scale,
         max_points=max_points, noisy_fraction=noisy_fraction, displacement=displacement,
         hard_fraction=hard_fraction, hard_radius=hard_radius, return_kinds=True,
-        skipped=skipped, progress=sub("training-set"),
+        skipped=skipped, truth=truth, progress=sub("training-set"),
         cancel=cancel,
     )
     t_data = time.perf_counter() - t0
@@ -714,7 +742,7 @@ def train_dense_model(
             "k": k, "seed": seed, "bin_size": bin_size, "residual_scale": residual_scale,
             "max_points_per_pair": max_points, "noisy_fraction": noisy_fraction,
             "displacement_px": list(displacement), "hard_fraction": hard_fraction,
-            "hard_radius_px": list(hard_radius),
+            "hard_radius_px": list(hard_radius), "truth": truth,
         },
         "training": {"epochs": epochs, "lr": lr, "batch": batch, "hidden": list(hidden),
                      "optimizer": "Adam", "loss": "cross-entropy", "seed": seed},
