@@ -277,6 +277,13 @@ def test_real_pair_export(tmp_path):
         [s["n_markers"], s["n_matched"] + s["n_after_only"]]
     (overlay,) = s["files"]["overlays"]
     assert load_image(overlay).shape[1] <= 1600
+    # the rig's photos move against their marker twins: the unmarked positions differ,
+    # by a few px, for nearly every marker
+    moved = [r for r in rows if r["before_x_unmarked"] is not None]
+    assert len(moved) >= 0.9 * len(rows)
+    shift = [np.hypot(r["before_x_unmarked"] - r["before_x"],
+                      r["before_y_unmarked"] - r["before_y"]) for r in moved]
+    assert 0.5 < np.median(shift) < 8
 
 
 def test_cancel_stops_the_export(exported, tmp_path):
@@ -289,3 +296,23 @@ def test_cancel_stops_the_export(exported, tmp_path):
     with pytest.raises(Cancelled):
         export_markers(discover_dataset(exported["data"]), tmp_path / "x", cancel=token)
     assert not (tmp_path / "x" / "markers.csv").exists()
+
+
+def test_positions_on_the_unmarked_photos(exported):
+    """The generated marker photos are their unmarked photos with pins painted on: the
+    positions moved onto the unmarked photos stay put; a removed marker has no after one;
+    a fleece without marker photos exports nothing."""
+    rows = read_markers_csv(exported["out"] / "markers.csv")
+    assert rows
+    for r in rows:
+        assert r["before_x_unmarked"] is not None
+        assert abs(r["before_x_unmarked"] - r["before_x"]) < 0.6
+        assert abs(r["before_y_unmarked"] - r["before_y"]) < 0.6
+        if r["removed"]:
+            assert r["after_x_unmarked"] is None
+        else:
+            assert abs(r["after_x_unmarked"] - r["after_x"]) < 0.6
+    doc = json.loads((exported["out"] / "correspondences.json").read_text())
+    m = doc["pairs"][0]["markers"][0]
+    assert m["before_unmarked"] == pytest.approx(m["before"], abs=0.6)
+

@@ -5,7 +5,11 @@ For each dataset pair the markers are detected and matched with
 
 ``markers.csv``
     One row per before marker of every pair: position before and after (empty
-    after coordinates for removed markers), colours, displacement, confidences.
+    after coordinates for removed markers), colours, displacement, confidences,
+    and the positions moved onto the unmarked photos (``*_unmarked``: where the
+    marker's wool lies in the photo without pins, by
+    :func:`~woolview.markers.unmarked.unmarked_truth`; empty where the pair has no
+    unmarked photo of the same size or the flow around the marker is not reliable).
 ``after_only.csv``
     After markers that match no before marker.
 ``correspondences.json``
@@ -58,6 +62,7 @@ from ..io.images import load_image, save_image
 from .detect import COLOURS, Markers
 from .match import MarkerCorrespondences, draw_markers
 from .truth import load_marker_truth
+from .unmarked import unmarked_truth
 
 FORMATS: tuple[str, ...] = ("csv", "json", "labelme", "cvat")
 """Formats :func:`export_markers` can write."""
@@ -86,7 +91,8 @@ OVERLAY_DIR = "overlays"
 CSV_COLUMNS: tuple[str, ...] = (
     "pair", "marker_id", "colour", "after_colour", "before_x", "before_y",
     "after_x", "after_y", "removed", "displacement_px", "before_confidence",
-    "after_confidence",
+    "after_confidence", "before_x_unmarked", "before_y_unmarked", "after_x_unmarked",
+    "after_y_unmarked",
 )
 AFTER_ONLY_COLUMNS: tuple[str, ...] = (
     "pair", "marker_id", "colour", "after_x", "after_y", "after_confidence",
@@ -144,9 +150,13 @@ def _label(colour: str) -> str:
     return str(colour) or UNKNOWN_LABEL
 
 
-def _records(corr: MarkerCorrespondences) -> tuple[list[dict], list[dict]]:
-    """Marker rows (one per before marker) and after-only rows of a correspondence set."""
+def _records(corr: MarkerCorrespondences, moved: MarkerCorrespondences | None = None,
+             kept: np.ndarray | None = None) -> tuple[list[dict], list[dict]]:
+    """Marker rows (one per before marker) and after-only rows of a correspondence set;
+    ``moved`` / ``kept`` (:func:`~woolview.markers.unmarked.unmarked_truth`) give the
+    rows' positions on the unmarked photos."""
     n = len(corr)
+    row_of = {} if kept is None else {int(i): j for j, i in enumerate(np.flatnonzero(kept))}
     after_colour = corr.after_colour
     disp = corr.displacement_norm
     before, after = corr.before, corr.after
@@ -170,6 +180,9 @@ def _records(corr: MarkerCorrespondences) -> tuple[list[dict], list[dict]]:
             "after_radius": (
                 None if removed or after is None or ai < 0 else _num(after.radius[ai])
             ),
+            "before_unmarked": None if i not in row_of else _xy(moved.before_xy[row_of[i]]),
+            "after_unmarked": (None if removed or i not in row_of
+                               else _xy(moved.after_xy[row_of[i]])),
         })
     extra = []
     if after is not None:
@@ -202,12 +215,30 @@ def _image_size(path: Path) -> tuple[int, int]:
     return int(w), int(h)
 
 
+def _unmarked_photo(path: Path | None, marked: np.ndarray) -> np.ndarray | None:
+    """The unmarked photo of a marker photo, where it exists, reads and has its size."""
+    if path is None or not Path(path).is_file():
+        return None
+    try:
+        image = load_image(path)
+    except WoolviewError:
+        return None  # load_marker_truth says so when it needs the photo
+    return image if image.shape[:2] == marked.shape[:2] else None
+
+
 def _load_record(pair: DatasetPair, cancel: CancelArg = None) -> _PairRecord:
     folder = _pair_folder(pair)
     step = str(pair.step)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        corr = load_marker_truth(pair, cancel=cancel)
+        marked = clean = None
+        if pair.before_markers is not None and pair.after_markers is not None:
+            marked = (load_image(pair.before_markers), load_image(pair.after_markers))
+            clean = tuple(_unmarked_photo(p, m) for p, m in zip((pair.before, pair.after), marked))
+        corr = load_marker_truth(pair, clean=clean, marked=marked, cancel=cancel)
+        moved = kept = None
+        if clean is not None and all(c is not None for c in clean):
+            moved, kept = unmarked_truth(corr, marked, clean)
     images: dict[str, Path | None] = {
         "before": pair.before,
         "after": pair.after,
@@ -215,7 +246,7 @@ def _load_record(pair: DatasetPair, cancel: CancelArg = None) -> _PairRecord:
         "after_markers": pair.after_markers,
     }
     size = {k: _image_size(images[k]) for k in ("before_markers", "after_markers")}
-    rows, extra = _records(corr)
+    rows, extra = _records(corr, moved, kept)
     messages = [str(w.message) for w in caught]
     for m in messages:
         warnings.warn(f"{pair.name}: {m}", stacklevel=3)
@@ -272,6 +303,8 @@ def _write_markers_csv(path: str | Path, records: Sequence[_PairRecord]) -> None
                 _fmt(b[0]), _fmt(b[1]), _fmt(a[0]), _fmt(a[1]), int(m["removed"]),
                 _fmt(m["displacement_px"]), _fmt(m["before_confidence"]),
                 _fmt(m["after_confidence"]),
+                *(_fmt(v) for v in (m["before_unmarked"] or [None, None])),
+                *(_fmt(v) for v in (m["after_unmarked"] or [None, None])),
             ])
     atomic_write_text(path, _csv_text(CSV_COLUMNS, rows))
 
@@ -334,6 +367,8 @@ def _correspondences_json(records: Sequence[_PairRecord], out_dir: Path) -> dict
                 "after_confidence": _round(m["after_confidence"]),
                 "before_radius": _round(m["before_radius"], 2),
                 "after_radius": _round(m["after_radius"], 2),
+                "before_unmarked": _round(m["before_unmarked"]),
+                "after_unmarked": _round(m["after_unmarked"]),
             } for m in rec.markers],
             "after_only": [{
                 "id": m["id"], "colour": m["colour"], "after": _round(m["after"]),
