@@ -41,7 +41,6 @@ def write_evaluation(evaluation: Evaluation, out: str | Path, *, title: str,
     md = summary_markdown(evaluation, title)
     if len({r.pair for r in evaluation.runs}) > 1:
         md += "\n" + per_fleece_markdown(evaluation)
-    atomic_write_text(out / "summary.md", f"# {title}\n\n" + md.split("\n", 2)[2])
     violin_plot(evaluation, out / "violin_moved.png", moved_only=True)
     violin_plot(evaluation, out / "violin_all.png", moved_only=False)
     if overlays:
@@ -56,16 +55,16 @@ def write_evaluation(evaluation: Evaluation, out: str | Path, *, title: str,
                                      out / "overlays" / f"{name.replace('/', '_')}.png")
             _added_matches_figures(evaluation, dp, after, out / "correspondences")
     pooled = {m: evaluation.pooled(m) for m in evaluation.methods}
-    result = {"summary": md, "pooled": pooled}
+    result = {"pooled": pooled}
     if evaluation.has_unmarked:
         sub = write_evaluation(evaluation.on_unmarked_photos(), out / "unmarked",
                                title=f"{title}, against the truth on the unmarked photos",
                                overlays=False)
         md += "\n" + "\n".join(unmarked_markdown(evaluation)) + "\n" + sub["summary"]
-        atomic_write_text(out / "summary.md", f"# {title}\n\n" + md.split("\n", 2)[2])
-        result.update(summary=md, pooled_unmarked=sub["pooled"])
+        result["pooled_unmarked"] = sub["pooled"]
+    atomic_write_text(out / "summary.md", f"# {title}\n\n" + md.split("\n", 2)[2])
     atomic_write_json(out / "pooled.json", pooled)
-    return result
+    return {"summary": md, **result}
 
 
 def _added_matches_figures(evaluation: Evaluation, dp: DatasetPair, after: np.ndarray,

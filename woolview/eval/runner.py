@@ -19,9 +19,7 @@ from ..dense.model import held_out_model_path
 from ..executor import Executor, SerialExecutor, current_cancel, failure_message
 from ..io.dataset import DatasetPair
 from ..markers.match import MarkerCorrespondences
-from ..io.images import load_image
-from ..markers.truth import load_marker_truth
-from ..markers.unmarked import unmarked_truth
+from ..markers.truth import load_marker_truths
 from ..segment import edge_distance
 from ..refine.confidence import LOW_CONFIDENCE
 from .markers_error import (
@@ -157,17 +155,13 @@ def marker_truth_task(dp: DatasetPair) -> dict[str, object]:
     """
     try:
         pair, _ = _loaded_pair(dp, _mtimes(dp))
-        clean = (pair.before, pair.after)
-        marked = None
-        if dp.before_markers is not None and dp.after_markers is not None:
-            marked = (load_image(dp.before_markers), load_image(dp.after_markers))
-        # without marker photos this raises the DatasetError that says which is missing
-        truth = load_marker_truth(dp, clean=clean, marked=marked, cancel=current_cancel())
+        truth, on_unmarked = load_marker_truths(dp, (pair.before, pair.after),
+                                                cancel=current_cancel())
     except WoolviewError as exc:
         return {"error": str(exc)}
-    if marked is None or any(m.shape[:2] != c.shape[:2] for m, c in zip(marked, clean)):
+    if on_unmarked is None:
         return {"truth": truth, "unmarked": None, "shifts": {}}
-    moved, kept = unmarked_truth(truth, marked, clean)
+    moved, kept = on_unmarked
     seen = ~moved.removed
     b0, a0 = truth.before_xy[kept], truth.after_xy[kept]
     change = np.linalg.norm((moved.after_xy - moved.before_xy) - (a0 - b0), axis=1)[seen]

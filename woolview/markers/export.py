@@ -61,8 +61,7 @@ from ..io.dataset import DatasetPair
 from ..io.images import load_image, save_image
 from .detect import COLOURS, Markers
 from .match import MarkerCorrespondences, draw_markers
-from .truth import load_marker_truth
-from .unmarked import unmarked_truth
+from .truth import load_marker_truth, load_marker_truths
 
 FORMATS: tuple[str, ...] = ("csv", "json", "labelme", "cvat")
 """Formats :func:`export_markers` can write."""
@@ -215,15 +214,15 @@ def _image_size(path: Path) -> tuple[int, int]:
     return int(w), int(h)
 
 
-def _unmarked_photo(path: Path | None, marked: np.ndarray) -> np.ndarray | None:
-    """The unmarked photo of a marker photo, where it exists, reads and has its size."""
+def _unmarked_photo(path: Path | None) -> np.ndarray | None:
+    """An unmarked photo, where it exists and reads (else :func:`load_marker_truth`
+    warns and finds the markers by colour alone)."""
     if path is None or not Path(path).is_file():
         return None
     try:
-        image = load_image(path)
+        return load_image(path)
     except WoolviewError:
-        return None  # load_marker_truth says so when it needs the photo
-    return image if image.shape[:2] == marked.shape[:2] else None
+        return None
 
 
 def _load_record(pair: DatasetPair, cancel: CancelArg = None) -> _PairRecord:
@@ -231,14 +230,14 @@ def _load_record(pair: DatasetPair, cancel: CancelArg = None) -> _PairRecord:
     step = str(pair.step)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        marked = clean = None
-        if pair.before_markers is not None and pair.after_markers is not None:
-            marked = (load_image(pair.before_markers), load_image(pair.after_markers))
-            clean = tuple(_unmarked_photo(p, m) for p, m in zip((pair.before, pair.after), marked))
-        corr = load_marker_truth(pair, clean=clean, marked=marked, cancel=cancel)
+        clean = tuple(_unmarked_photo(p) for p in (pair.before, pair.after))
         moved = kept = None
-        if clean is not None and all(c is not None for c in clean):
-            moved, kept = unmarked_truth(corr, marked, clean)
+        if all(c is not None for c in clean):
+            corr, on_unmarked = load_marker_truths(pair, clean, cancel=cancel)
+            if on_unmarked is not None:
+                moved, kept = on_unmarked
+        else:  # markers found by colour alone where an unmarked photo is missing
+            corr = load_marker_truth(pair, cancel=cancel)
     images: dict[str, Path | None] = {
         "before": pair.before,
         "after": pair.after,

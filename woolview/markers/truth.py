@@ -21,7 +21,7 @@ from ..io.images import load_image
 from .detect import detect_markers
 from .match import MarkerCorrespondences, match_markers
 
-__all__ = ["load_marker_truth"]
+__all__ = ["load_marker_truth", "load_marker_truths"]
 
 
 def load_marker_truth(
@@ -98,3 +98,43 @@ def _optional_image(path) -> np.ndarray | None:
     except ImageLoadError as exc:
         warnings.warn(f"{path}: {exc}; markers are found by colour alone", stacklevel=3)
         return None
+
+
+def load_marker_truths(
+    pair: DatasetPair,
+    clean: tuple[np.ndarray, np.ndarray],
+    *,
+    cancel: CancelArg = None,
+) -> tuple[MarkerCorrespondences, tuple[MarkerCorrespondences, np.ndarray] | None]:
+    """The pair's marker truth as found, and moved onto its unmarked photos.
+
+    Parameters
+    ----------
+    pair : DatasetPair
+    clean : (before, after) arrays
+        The unmarked photos (the registration's inputs).
+    cancel : CancelToken or callable, optional
+
+    Returns
+    -------
+    (truth, moved)
+        ``truth`` as :func:`load_marker_truth` finds it; ``moved`` is
+        :func:`~woolview.markers.unmarked.unmarked_truth`'s ``(truth, kept)``, or None
+        when a marker photo differs in size from its unmarked photo.
+
+    Raises
+    ------
+    DatasetError, ImageLoadError
+        As :func:`load_marker_truth`.
+    """
+    from .unmarked import unmarked_truth
+
+    marked = None
+    if pair.before_markers is not None and pair.after_markers is not None:
+        marked = (load_image(pair.before_markers), load_image(pair.after_markers))
+    # without marker photos this raises the DatasetError that says which is missing
+    truth = load_marker_truth(pair, clean=clean, marked=marked, cancel=cancel)
+    if any(m.shape[:2] != c.shape[:2] for m, c in zip(marked, clean)):
+        return truth, None
+    return truth, unmarked_truth(truth, marked, clean)
+

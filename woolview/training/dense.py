@@ -127,22 +127,18 @@ def training_pair(dp, *, config: Any = "sparse", truth: str = "markers",
     truth : {"markers", "unmarked"}
         See :data:`TRUTHS`.
     """
-    from ..io.images import load_image
-    from ..markers.truth import load_marker_truth
-    from ..markers.unmarked import unmarked_truth
+    from ..markers.truth import load_marker_truth, load_marker_truths
     from ..pipeline import register
 
     if truth not in TRUTHS:
         raise WoolviewError(f"unknown truth {truth!r}; choose from {', '.join(TRUTHS)}")
     pair = dp.load()
     if truth == "unmarked":
-        marked = (load_image(dp.before_markers), load_image(dp.after_markers))
-        gt = load_marker_truth(dp, clean=(pair.before, pair.after), marked=marked,
-                               cancel=cancel)
-        if any(m.shape[:2] != c.shape[:2] for m, c in zip(marked, (pair.before, pair.after))):
+        _, moved = load_marker_truths(dp, (pair.before, pair.after), cancel=cancel)
+        if moved is None:
             raise DatasetError(f"{dp.name}: a marker photo differs in size from its unmarked "
                                "photo, so the markers cannot be moved onto it")
-        gt, _ = unmarked_truth(gt, marked, (pair.before, pair.after))
+        gt = moved[0]
     else:
         gt = load_marker_truth(dp, clean=(pair.before, pair.after), cancel=cancel)
     r = register(pair, config, cancel=cancel)
