@@ -172,19 +172,6 @@ def _run(pair, cfg, out: Path, quiet: bool, extra_report: dict | None = None):
     return result, paths
 
 
-def _preload(cfg) -> None:
-    """What a registration with ``cfg`` and its outputs need after matching, imported
-    on a helper thread (:func:`woolview.pipeline.preload`); a failure here is left for
-    the registration to meet."""
-    from .pipeline import preload
-
-    preload(cfg)
-    try:
-        from . import skirting  # noqa: F401
-    except Exception:
-        pass
-
-
 def _output_folder(out: Path, inputs: tuple[Path, ...] = ()):
     """The output folder checked before any work (see :func:`woolview.outputs.claimed_output_dir`)."""
     from .outputs import claimed_output_dir
@@ -220,9 +207,10 @@ def register(
         # segments, detects and matches (mostly OpenCV, without it).
         loading = helper.submit(load_pair, before, after)
         cfg = _build_config(preset_name, detector, filter_, deform, config_file, seed)
-        from . import outputs, pipeline  # noqa: F401  (the light part of both)
+        from . import outputs  # noqa: F401  (the light part of both)
+        from .pipeline import preload
 
-        helper.submit(_preload, cfg)
+        helper.submit(preload, cfg)
         with _output_folder(out, inputs=(before, after)):
             pair = loading.result()
             result, paths = _run(pair, cfg, out, quiet)

@@ -18,12 +18,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .core.config import RegistrationConfig, as_config
 from ._lazy import lazy_getattr
+from .core.config import RegistrationConfig, as_config
 from .core.errors import TooFewMatchesError
-from .core.progress import CancelArg, ProgressCallback
+from .core.progress import CancelArg, ProgressCallback, timed
 from .core.types import ImagePair, Matches
-from .core.progress import timed
 from .features import detect_pair, match_features
 from .segment import fleece_masks
 
@@ -253,7 +252,8 @@ def _refine_stage(pair: ImagePair, correspondences: Matches,
 
 def preload(config: RegistrationConfig) -> None:
     """Import what :func:`register` needs after matching for ``config`` (the filter and
-    its compiled loops, the fit, the confidence), to be run on a helper thread while
+    its compiled loops, the fit with the skirting line's SciPy and scikit-image, the
+    confidence), to be run on a helper thread while
     the registration segments, detects and matches. A failure here is left for the
     registration itself to meet."""
     try:

@@ -90,14 +90,16 @@ def precision_recall(predicted: np.ndarray, truth: np.ndarray) -> tuple[float, f
 
 def marker_errors(map_x: np.ndarray, map_y: np.ndarray, removed: np.ndarray, gt, *,
                   after_mask: np.ndarray | None = None,
-                  confidence: np.ndarray | None = None) -> MarkerErrors:
+                  confidence: np.ndarray | None = None,
+                  after_edge: np.ndarray | None = None) -> MarkerErrors:
     """Compare a dense map and removed mask with marker correspondences ``gt``.
 
     ``gt`` is a :class:`woolview.markers.MarkerCorrespondences` (or anything with
     ``before_xy``, ``after_xy`` and ``removed``). With ``after_mask`` (the after
     fleece) each marker also gets its distance to the after-fleece edge, for the
     edge-band figures; with ``confidence`` (the registration's per-pixel map) the
-    confidence at its before position (nearest pixel).
+    confidence at its before position (nearest pixel). ``after_edge`` is
+    ``edge_distance(after_mask)`` where the caller has it already.
     """
     kept = ~np.asarray(gt.removed, bool)
     b = np.asarray(gt.before_xy, np.float64)[kept]
@@ -110,10 +112,10 @@ def marker_errors(map_x: np.ndarray, map_y: np.ndarray, removed: np.ndarray, gt,
     rem_pred = np.zeros(len(xy), bool)
     rem_pred[inside] = removed[xy[inside, 1], xy[inside, 0]]
     edge = None
-    if after_mask is not None:
+    if after_mask is not None or after_edge is not None:
         from ..segment import edge_distance
 
-        dist = edge_distance(after_mask)
+        dist = edge_distance(after_mask) if after_edge is None else after_edge
         ah, aw = dist.shape
         ax = np.clip(np.round(a[:, 0]).astype(int), 0, aw - 1)
         ay = np.clip(np.round(a[:, 1]).astype(int), 0, ah - 1)

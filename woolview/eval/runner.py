@@ -106,11 +106,13 @@ EDGE_PX = 50.0
 """A match is "near the edge" when its after point is this close to the after-fleece border."""
 
 
-def near_edge(after_xy: np.ndarray, after_mask: np.ndarray, within: float = EDGE_PX) -> np.ndarray:
-    """Whether each after point lies on the after fleece within ``within`` px of its edge."""
-    dist = edge_distance(after_mask)
+def near_edge(after_xy: np.ndarray, after_mask: np.ndarray | None, within: float = EDGE_PX, *,
+              dist: np.ndarray | None = None) -> np.ndarray:
+    """Whether each after point lies on the after fleece within ``within`` px of its edge
+    (``dist``: ``edge_distance(after_mask)``, where the caller has it already)."""
+    dist = edge_distance(after_mask) if dist is None else dist
     xy = np.round(np.asarray(after_xy, np.float64)).astype(int).reshape(-1, 2)
-    h, w = after_mask.shape
+    h, w = dist.shape
     ok = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
     out = np.zeros(len(xy), bool)
     d = dist[xy[ok, 1], xy[ok, 0]]
@@ -195,17 +197,18 @@ def method_task(job: MethodJob) -> PairRun:
     if job.on_output is not None:
         job.on_output(dp, out)
     mt = out.matches
-    edge = None if mt is None else near_edge(mt.after_xy, out.after_mask)
+    dist = edge_distance(out.after_mask)  # once for the matches and both truths
+    edge = None if mt is None else near_edge(mt.after_xy, out.after_mask, dist=dist)
     return PairRun(
         dp.name, m, True, out.seconds,
         n_matches=len(mt) if mt is not None else None,
         n_putative=out.putative,
         n_edge_matches=None if edge is None else int(edge.sum()),
         markers=marker_errors(out.map_x, out.map_y, out.removed, job.truth,
-                              after_mask=out.after_mask, confidence=out.confidence),
+                              confidence=out.confidence, after_edge=dist),
         markers_unmarked=None if job.unmarked is None else marker_errors(
-            out.map_x, out.map_y, out.removed, job.unmarked, after_mask=out.after_mask,
-            confidence=out.confidence),
+            out.map_x, out.map_y, out.removed, job.unmarked, confidence=out.confidence,
+            after_edge=dist),
         matches_before_xy=None if mt is None else mt.before_xy,
         matches_after_xy=None if mt is None else mt.after_xy,
         matches_origin=None if mt is None else mt.origin,

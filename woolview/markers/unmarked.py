@@ -47,15 +47,11 @@ class MarkerShift:
     ----------
     shift : (N, 2) float64
         Unmarked position minus marker-photo position, px (NaN where unreliable).
-    spread : (N,) float64
-        Median absolute deviation of the ring's flow from ``shift`` (px): how much the
-        wool around the marker moved unevenly.
     reliable : (N,) bool
         Enough of the ring had a consistent flow.
     """
 
     shift: np.ndarray
-    spread: np.ndarray
     reliable: np.ndarray
 
 
@@ -115,11 +111,10 @@ def marker_shift(marked: np.ndarray, clean: np.ndarray, xy: np.ndarray) -> Marke
 
     n = len(xy)
     shift = np.full((n, 2), np.nan)
-    spread = np.full(n, np.nan)
     reliable = np.zeros(n, bool)
     finite = np.isfinite(xy).all(axis=1)
     if not finite.any():
-        return MarkerShift(shift, spread, reliable)
+        return MarkerShift(shift, reliable)
     c = xy[finite] / s
     px = np.rint(c[:, :1] + ox[None, :]).astype(int)
     py = np.rint(c[:, 1:] + oy[None, :]).astype(int)
@@ -131,13 +126,11 @@ def marker_shift(marked: np.ndarray, clean: np.ndarray, xy: np.ndarray) -> Marke
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rings: dropped below
         med = np.nanmedian(flow, axis=1)
-        dev = np.nanmedian(np.hypot(*(flow - med[:, None, :]).transpose(2, 0, 1)), axis=1)
     ok = good.mean(axis=1) >= MIN_CONSISTENT
     idx = np.flatnonzero(finite)
     shift[idx[ok]] = med[ok]
-    spread[idx[ok]] = dev[ok]
     reliable[idx[ok]] = True
-    return MarkerShift(shift, spread, reliable)
+    return MarkerShift(shift, reliable)
 
 
 def unmarked_truth(truth: MarkerCorrespondences, marked: tuple[np.ndarray, np.ndarray],
