@@ -250,6 +250,29 @@ def test_arap_solver_energy_decreases():
     assert all(b <= a + 1e-6 for a, b in zip(energies, energies[1:]))
 
 
+def test_arap_local_energy_from_edge_sums_equals_the_direct_energy():
+    # the solver takes its energies from the local step's sums; they must be the
+    # module docstring's energy, with rigid, scaled and stretching cells alike
+    mask = _mask()
+    p = _points(300)
+    q = smooth_warp(p)
+    rng = np.random.default_rng(5)
+    for allow_scale in (False, True):
+        solver = build_arap_solver(grid_mesh(mask, 16), p, allow_scale=allow_scale)
+        zone = rng.random(solver.mesh.n_vertices) < 0.3
+        for s in (solver, solver.with_stretch(zone)):
+            x = s.initial_guess(q) + rng.normal(scale=2.0, size=(s.mesh.n_vertices, 2))
+            rot, e = s._local(x, q)
+            np.testing.assert_allclose(rot, s.local_step(x))
+            np.testing.assert_allclose(e, s.energy(x, rot, q), rtol=1e-10)
+            # the global step's right-hand side: sum_j w (R_i + R_j) e_ij / 2
+            r = 0.5 * (rot[s.edge_i] + rot[s.edge_j])
+            b = s.edge_w[:, None] * np.einsum("nab,nb->na", r, s.rest_edges)
+            rhs = np.column_stack([np.bincount(s.edge_i, b[:, k], s.mesh.n_vertices)
+                                   for k in range(2)]) + s.handle_rhs(q)
+            np.testing.assert_allclose(s.global_step(rot, q), s._lu.solve(rhs), atol=1e-8)
+
+
 def test_too_few_matches():
     with pytest.raises(TooFewMatchesError):
         fit_arap(np.zeros((2, 2)), np.zeros((2, 2)), _mask())

@@ -1,6 +1,6 @@
 import numpy as np
 
-from woolview.core.geometry import best_rotation, rotation_from_sums
+from woolview.core.geometry import best_rotation, clip_singular_values, rotation_from_sums
 
 
 def _rot(theta: float) -> np.ndarray:
@@ -39,3 +39,17 @@ def test_weights_and_valid_ignore_outliers_even_nan():
 def test_undetermined_rotation_is_identity():
     np.testing.assert_array_equal(rotation_from_sums(0.0, 0.0), np.eye(2))
     np.testing.assert_array_equal(best_rotation(np.zeros((3, 2)), np.ones((3, 2))), np.eye(2))
+
+
+def test_clip_singular_values_is_the_svd_clip_and_keeps_orientation():
+    rng = np.random.default_rng(3)
+    m = rng.normal(size=(500, 2, 2)) * rng.uniform(0.05, 4.0, (500, 1, 1))
+    m[:3] = [np.eye(2), np.diag([3.0, 3.0]), np.diag([1.0, -0.2])]  # repeated and mirrored
+    u, s, vt = np.linalg.svd(m)
+    ref = u @ (np.clip(s, 0.5, 2.0)[..., None] * vt)
+    out = clip_singular_values(m, 0.5, 2.0)
+    np.testing.assert_allclose(out, ref, atol=1e-12)
+    np.testing.assert_allclose(np.sign(np.linalg.det(out)), np.sign(np.linalg.det(m)))
+    np.testing.assert_allclose(clip_singular_values(m, 0.0, np.inf), m, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.svd(out, compute_uv=False),
+                               np.clip(s, 0.5, 2.0), atol=1e-12)

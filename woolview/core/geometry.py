@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["best_rotation", "rotation_from_sums", "rotation_matrices"]
+__all__ = ["best_rotation", "clip_singular_values", "rotation_from_sums", "rotation_matrices"]
 
 
 def rotation_matrices(c: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -19,6 +19,42 @@ def rotation_matrices(c: np.ndarray, s: np.ndarray) -> np.ndarray:
     c = np.asarray(c, np.float64)
     s = np.asarray(s, np.float64)
     return np.stack([np.stack([c, -s], axis=-1), np.stack([s, c], axis=-1)], axis=-2)
+
+
+def clip_singular_values(m: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """2 x 2 matrices with their singular values clipped to ``[lo, hi]``, batched.
+
+    The closed form of the 2-D SVD, ``M = R(phi) diag(s1, s2) R(theta)`` with
+    ``s1 >= |s2|`` and ``s2 < 0`` for a reflection, so the result keeps each
+    matrix's rotations and orientation; what ``u @ (clip(s) * vt)`` of
+    ``np.linalg.svd`` gives, several times faster on many small matrices.
+
+    Parameters
+    ----------
+    m : (..., 2, 2) float
+    lo, hi : float
+        ``0 <= lo <= hi``.
+
+    Returns
+    -------
+    (..., 2, 2) float64
+    """
+    m = np.asarray(m, np.float64)
+    a, b, c, d = m[..., 0, 0], m[..., 0, 1], m[..., 1, 0], m[..., 1, 1]
+    e, f, g, h = (a + d) / 2, (a - d) / 2, (c + b) / 2, (c - b) / 2
+    q, r = np.hypot(e, h), np.hypot(f, g)
+    a1, a2 = np.arctan2(g, f), np.arctan2(h, e)
+    theta, phi = (a2 - a1) / 2, (a2 + a1) / 2
+    s2 = q - r
+    c1 = np.clip(q + r, lo, hi)
+    c2 = np.where(s2 < 0, -1.0, 1.0) * np.clip(np.abs(s2), lo, hi)
+    cp, sp, ct, st = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
+    out = np.empty(m.shape, np.float64)
+    out[..., 0, 0] = cp * c1 * ct - sp * c2 * st
+    out[..., 0, 1] = -cp * c1 * st - sp * c2 * ct
+    out[..., 1, 0] = sp * c1 * ct + cp * c2 * st
+    out[..., 1, 1] = -sp * c1 * st + cp * c2 * ct
+    return out
 
 
 def rotation_from_sums(dot: np.ndarray, cross: np.ndarray) -> np.ndarray:

@@ -22,7 +22,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from ..core.errors import TooFewMatchesError
-from ..core.geometry import rotation_from_sums
+from ..core.geometry import clip_singular_values, rotation_from_sums
 from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
 from .affine import fit_affine
 from .base import Deformation, mask_outside
@@ -85,6 +85,7 @@ class ARAPSolver:
     :meth:`with_stretch`)."""
     _stretch_rest: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(
         default=None, repr=False)
+    _rest: tuple[np.ndarray, ...] | None = field(default=None, repr=False)
 
     def with_stretch(self, zone: np.ndarray | None) -> "ARAPSolver":
         """This solver with the stretch zone ``zone`` (None: rigid cells everywhere)."""
@@ -92,11 +93,7 @@ class ARAPSolver:
             return replace(self, stretch=None, _stretch_rest=None)
         zone = np.asarray(zone, bool)
         index = np.nonzero(zone)[0]
-        n = self.mesh.n_vertices
-        e, w = self.rest_edges, self.edge_w
-        q00 = np.bincount(self.edge_i, w * e[:, 0] * e[:, 0], n)[index]
-        q01 = np.bincount(self.edge_i, w * e[:, 0] * e[:, 1], n)[index]
-        q11 = np.bincount(self.edge_i, w * e[:, 1] * e[:, 1], n)[index]
+        q00, q01, q11 = (q[index] for q in self._rest_sums()[4:])
         det = q00 * q11 - q01 * q01
         ok = det > 1e-9 * np.maximum(q00 + q11, 1e-12) ** 2
         safe = np.where(ok, det, 1.0)
@@ -114,22 +111,41 @@ class ARAPSolver:
     def n_handles(self) -> int:
         return self.handles_b.shape[0]
 
+    def _rest_sums(self) -> tuple[np.ndarray, ...]:
+        """Per-edge ``w e`` (rows x, y) and per-vertex ``sum_j w e``, ``sum_j w e e^T``
+        (00, 01, 11) of the rest mesh, computed once."""
+        if self._rest is None:
+            n = self.mesh.n_vertices
+            we = np.ascontiguousarray((self.edge_w[:, None] * self.rest_edges).T)
+            e = self.rest_edges
+            sums = tuple(np.bincount(self.edge_i, v, n) for v in (
+                we[0], we[1], we[0] * e[:, 0], we[0] * e[:, 1], we[1] * e[:, 1]))
+            self._rest = (we[0], we[1], *sums)
+        return self._rest
+
     def local_step(self, x: np.ndarray) -> np.ndarray:
         """Best rotation (or scaled rotation) per vertex, as ``(V, 2, 2)``."""
+        return self._local(x)[0]
+
+    def _local(self, x: np.ndarray, targets: np.ndarray | None = None
+               ) -> tuple[np.ndarray, float | None]:
+        """:meth:`local_step`, and with ``targets`` the :meth:`energy` of ``x`` with its
+        best rotations, taken from the same edge sums: with ``A_i`` the map of vertex
+        ``i``, ``sum_j w ||d - A_i e||^2 = sum_j w ||d||^2 - 2 tr(A_i^T sum_j w d e^T)
+        + tr(A_i^T A_i sum_j w e e^T)``."""
         n = self.mesh.n_vertices
         d = x[self.edge_i] - x[self.edge_j]
-        e = self.rest_edges
-        w = self.edge_w
-        # S = sum_j w e e'^T; best R maximises tr(R S)
-        s00 = np.bincount(self.edge_i, w * e[:, 0] * d[:, 0], n)
-        s01 = np.bincount(self.edge_i, w * e[:, 0] * d[:, 1], n)
-        s10 = np.bincount(self.edge_i, w * e[:, 1] * d[:, 0], n)
-        s11 = np.bincount(self.edge_i, w * e[:, 1] * d[:, 1], n)
+        d0, d1 = d[:, 0], d[:, 1]
+        we0, we1, _, _, q00, q01, q11 = self._rest_sums()
+        # S = sum_j w e d^T; best R maximises tr(R S)
+        s00 = np.bincount(self.edge_i, we0 * d0, n)
+        s01 = np.bincount(self.edge_i, we0 * d1, n)
+        s10 = np.bincount(self.edge_i, we1 * d0, n)
+        s11 = np.bincount(self.edge_i, we1 * d1, n)
         rot = rotation_from_sums(s00 + s11, s01 - s10)
         if self.allow_scale:
             num = rot[:, 0, 0] * (s00 + s11) + rot[:, 1, 0] * (s01 - s10)
-            den = np.bincount(self.edge_i, w * (e**2).sum(axis=1), n)
-            rot *= np.clip(num / np.maximum(den, 1e-12), 0.2, 5.0)[:, None, None]
+            rot *= np.clip(num / np.maximum(q00 + q11, 1e-12), 0.2, 5.0)[:, None, None]
         if self.stretch is not None:
             if self._stretch_rest is None:
                 raise ValueError("make a stretch zone with ARAPSolver.with_stretch")
@@ -138,10 +154,20 @@ class ARAPSolver:
             m = np.empty((len(zone), 2, 2))
             m[:, 0, 0], m[:, 0, 1] = s00[zone], s10[zone]
             m[:, 1, 0], m[:, 1, 1] = s01[zone], s11[zone]
-            u, sv, vt = np.linalg.svd(m @ inv)
-            a = u @ (np.clip(sv, *STRETCH_LIMITS)[..., None] * vt)
+            a = clip_singular_values(m @ inv, *STRETCH_LIMITS)
             rot[zone] = np.where(ok[:, None, None], a, rot[zone])
-        return rot
+        if targets is None:
+            return rot, None
+        r00, r01, r10, r11 = rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1]
+        cross = r00 * s00 + r01 * s10 + r10 * s01 + r11 * s11
+        quad = ((r00 * r00 + r10 * r10) * q00 + 2.0 * (r00 * r01 + r10 * r11) * q01
+                + (r01 * r01 + r11 * r11) * q11)
+        e_arap = float(self.edge_w @ (d0 * d0 + d1 * d1)) - 2.0 * cross.sum() + quad.sum()
+        return rot, e_arap + 2.0 * self.handle_weight * self._handle_energy(x, targets)
+
+    def _handle_energy(self, x: np.ndarray, targets: np.ndarray) -> float:
+        h = self.handles_b @ x - targets
+        return float(self.handle_c @ (h**2).sum(axis=1))
 
     def _rotate_rest(self, rot: np.ndarray, index: np.ndarray | None = None) -> np.ndarray:
         r = rot if index is None else rot[index]
@@ -155,9 +181,7 @@ class ARAPSolver:
         d = x[self.edge_i] - x[self.edge_j]
         r = d - self._rotate_rest(rot, self.edge_i)
         e_arap = float(self.edge_w @ (r**2).sum(axis=1))
-        h = self.handles_b @ x - targets
-        e_hand = float(self.handle_c @ (h**2).sum(axis=1))
-        return e_arap + 2.0 * self.handle_weight * e_hand
+        return e_arap + 2.0 * self.handle_weight * self._handle_energy(x, targets)
 
     def handle_rhs(self, targets: np.ndarray) -> np.ndarray:
         """The handle part of the global step's right-hand side."""
@@ -165,12 +189,15 @@ class ARAPSolver:
 
     def global_step(self, rot: np.ndarray, targets: np.ndarray,
                     handle_rhs: np.ndarray | None = None) -> np.ndarray:
+        # sum_j w (R_i + R_j) e / 2 = (R_i sum_j w e + sum_j R_j w e) / 2
         n = self.mesh.n_vertices
-        r = 0.5 * (rot[self.edge_i] + rot[self.edge_j])
-        b = self.edge_w[:, None] * self._rotate_rest(r)
-        rhs = np.column_stack(
-            [np.bincount(self.edge_i, b[:, 0], n), np.bincount(self.edge_i, b[:, 1], n)]
-        )
+        we0, we1, wsum0, wsum1 = self._rest_sums()[:4]
+        rj = rot[self.edge_j]
+        rhs = np.empty((n, 2))
+        rhs[:, 0] = 0.5 * (rot[:, 0, 0] * wsum0 + rot[:, 0, 1] * wsum1 + np.bincount(
+            self.edge_i, rj[:, 0, 0] * we0 + rj[:, 0, 1] * we1, n))
+        rhs[:, 1] = 0.5 * (rot[:, 1, 0] * wsum0 + rot[:, 1, 1] * wsum1 + np.bincount(
+            self.edge_i, rj[:, 1, 0] * we0 + rj[:, 1, 1] * we1, n))
         rhs += self.handle_rhs(targets) if handle_rhs is None else handle_rhs
         return self._lu.solve(rhs)
 
@@ -214,8 +241,7 @@ class ARAPSolver:
         targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
         x = self.initial_guess(targets) if x0 is None else np.asarray(x0, np.float64).copy()
         hrhs = self.handle_rhs(targets)
-        rot = self.local_step(x)
-        e = self.energy(x, rot, targets)
+        rot, e = self._local(x, targets)
         g = self.global_step(rot, targets, hrhs)
         hist_f: list[np.ndarray] = []
         hist_g: list[np.ndarray] = []
@@ -233,14 +259,12 @@ class ARAPSolver:
                 dg = np.column_stack([g.ravel() - h for h in hist_g])
                 gamma = np.linalg.lstsq(df, f, rcond=None)[0]
                 candidate = (g.ravel() - dg @ gamma).reshape(g.shape)
-            rot_c = self.local_step(candidate)
-            e_c = self.energy(candidate, rot_c, targets)
+            rot_c, e_c = self._local(candidate, targets)
             if candidate is not g and e_c > e:
                 hist_f.clear()
                 hist_g.clear()
                 candidate = g
-                rot_c = self.local_step(g)
-                e_c = self.energy(g, rot_c, targets)
+                rot_c, e_c = self._local(g, targets)
             hist_f.append(f)
             hist_g.append(g.ravel())
             if len(hist_f) > anderson:
