@@ -93,6 +93,29 @@ def _quick_exit_allowed(code: object) -> bool:
             and not os.environ.get("WOOLVIEW_FULL_EXIT") and "coverage" not in sys.modules)
 
 
+def _keep_freed_memory() -> None:
+    """Let glibc keep freed memory for reuse instead of returning it to the system.
+
+    A registration allocates and frees many full-resolution temporaries (10-20 MB
+    each); above glibc's default 128 KB-to-32 MB threshold each one is a fresh
+    ``mmap`` whose pages fault in again, about 0.1 s of system time per pair. For a
+    one-pair command that exits soon after, the heap may as well keep them. Not
+    glibc (or no ``mallopt``): nothing to tune, and nothing changes.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    mallopt(m_mmap_threshold, 32 << 20)  # glibc's largest
+    mallopt(m_trim_threshold, 256 << 20)
+
+
 def _fail(message: str) -> NoReturn:
     """One line ``error: message`` on stderr, exit code 2."""
     _print_error(message)
@@ -198,6 +221,8 @@ def register(
     """Register AFTER onto BEFORE and write the skirting line, maps and pictures to OUT."""
     from concurrent.futures import ThreadPoolExecutor
 
+    _keep_freed_memory()
+
     from .io.images import load_pair
 
     with ThreadPoolExecutor(max_workers=1) as helper:
@@ -235,6 +260,7 @@ def demo(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
 ) -> None:
     """Run the main job on the bundled sample pair and compare it with its ground truth."""
+    _keep_freed_memory()
     from .core.atomic import atomic_write_json
     from .demo import evaluate_on_sample, load_bundled_sample
 
