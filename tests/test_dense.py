@@ -282,3 +282,57 @@ def test_inference_imports_no_torch():
             "assert load_weights().n_inputs == 6\n")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
+
+
+def _turned_image(image: np.ndarray, degrees: float) -> tuple[np.ndarray, np.ndarray]:
+    """``image`` turned by ``degrees`` about its centre (x towards y), and the 2 x 3 map."""
+    import cv2
+
+    h, w = image.shape[:2]
+    th = np.radians(degrees)
+    m = np.zeros((2, 3))
+    m[:, :2] = _rot(th)
+    centre = np.array([w / 2.0, h / 2.0])
+    m[:, 2] = centre - m[:, :2] @ centre
+    return cv2.warpAffine(image, m, (w, h), flags=cv2.INTER_CUBIC), m
+
+
+def test_turned_descriptors_match_the_upright_ones_of_turned_wool():
+    from woolview.dense.descriptors import describe, describe_turned, descriptor_field
+
+    sp = synthetic_pair(0)
+    image = sp.before
+    f = descriptor_field(image, 4)
+    pts = np.argwhere(sp.before_mask[150:350, 450:750])[::97][:, ::-1] + [450.0, 150.0]
+    np.testing.assert_allclose(describe_turned(f, pts, 0.0), describe(f, pts), atol=1e-6)
+    for degrees in (-40.0, 25.0, 90.0):
+        turned, m = _turned_image(image, degrees)
+        q = pts @ m[:, :2].T + m[:, 2]
+        upright = describe(descriptor_field(turned, 4), q)
+        dist_turned = np.linalg.norm(describe_turned(f, pts, np.radians(degrees)) - upright, axis=1)
+        dist_plain = np.linalg.norm(describe(f, pts) - upright, axis=1)
+        assert np.median(dist_turned) < 0.5 * np.median(dist_plain), degrees
+
+
+@pytest.mark.filterwarnings("ignore:dense model was trained")
+def test_densify_turns_descriptors_with_wool_that_rotated():
+    from woolview.core.types import ImagePair
+    from woolview.pipeline import register
+
+    sp = synthetic_pair(0)
+    after, m = _turned_image(sp.before, 30.0)
+    import cv2
+
+    after_mask = cv2.warpAffine(sp.before_mask.astype(np.uint8), m, sp.before_mask.shape[::-1],
+                                flags=cv2.INTER_NEAREST) > 0
+    pair = ImagePair(sp.before, after, name="turned")
+    r = register(pair, "sparse")
+    runs = {}
+    for turn in (180.0, 10.0):
+        res = densify(pair, r.before_mask, after_mask, r.matches, config=half_res(turn_deg=turn))
+        truth = res.matches.before_xy @ m[:, :2].T + m[:, 2]
+        err = np.linalg.norm(truth - res.matches.after_xy, axis=1)
+        runs[turn] = (len(err), float(np.mean(err <= 3.0)))
+    (n_upright, _), (n_turned, precision) = runs[180.0], runs[10.0]
+    assert precision > 0.97
+    assert n_turned > 1.5 * n_upright, runs

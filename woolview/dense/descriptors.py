@@ -24,7 +24,7 @@ import numpy as np
 
 from ._kernels import orientation_split
 
-__all__ = ["DescriptorField", "N_CELLS", "N_ORIENT", "describe", "descriptor_field"]
+__all__ = ["DescriptorField", "N_CELLS", "N_ORIENT", "describe", "describe_turned", "descriptor_field"]
 
 N_CELLS = 4
 """Cells per side of a descriptor."""
@@ -155,6 +155,61 @@ def describe(field: DescriptorField, xy: np.ndarray) -> np.ndarray:
     d = d.reshape(len(p), -1)
     d = _normalise(d)
     return d.reshape(*lead, field.dim)
+
+
+def describe_turned(field: DescriptorField, xy: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Descriptors of patches turned by ``theta``: what the upright descriptor of the
+    same wool would be in an image where it is rotated by ``theta``.
+
+    A cell of the upright grid at offset ``o`` reads the channels at ``xy + R(-theta) o``
+    (bilinearly), and its orientation bin ``b`` the channels' bin ``b - theta``
+    (linearly between the two nearest, cyclic), since a rotation by ``theta`` turns
+    every gradient by ``theta``. Compared with :func:`describe` descriptors of the
+    other image, it matches wool that turned between the photos as well as unturned
+    wool matches upright. ``theta = 0`` gives :func:`describe`'s descriptor up to the
+    bilinear reading at unrounded positions.
+
+    Parameters
+    ----------
+    field : DescriptorField
+    xy : (N, 2) float
+        Descriptor centres ``(x, y)``.
+    theta : (N,) or scalar float
+        Rotation, radians, in image coordinates (``x`` right, ``y`` down: positive
+        turns ``x`` towards ``y``), as :func:`woolview.core.geometry.best_rotation`
+        gives it.
+
+    Returns
+    -------
+    (N, 128) float32
+    """
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    n = len(xy)
+    theta = np.broadcast_to(np.asarray(theta, np.float64), (n,))
+    c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    o = field.offsets.astype(np.float64)
+    # R(-theta) o
+    px = xy[:, 0, None] + c * o[None, :, 0] + s * o[None, :, 1]
+    py = xy[:, 1, None] - s * o[None, :, 0] + c * o[None, :, 1]
+    h, w = field.shape
+    x0, y0 = np.floor(px).astype(np.int64), np.floor(py).astype(np.int64)
+    fx, fy = (px - x0)[..., None], (py - y0)[..., None]
+    flat = field.channels.reshape(-1, N_ORIENT)
+    cells = np.zeros((n, len(o), N_ORIENT), np.float64)
+    for dx, dy, wt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)),
+                       (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+        xx, yy = x0 + dx, y0 + dy
+        inside = (xx >= 0) & (xx < w) & (yy >= 0) & (yy < h)
+        cells += flat[np.where(inside, yy * w + xx, 0)] * (wt * inside[..., None])
+    shift = theta * (N_ORIENT / (2 * np.pi))
+    src = np.arange(N_ORIENT)[None, :] - shift[:, None]
+    b0 = np.floor(src).astype(np.int64)
+    f = (src - b0)[:, None, :]
+    i0 = np.broadcast_to(np.mod(b0, N_ORIENT)[:, None, :], cells.shape)
+    i1 = np.broadcast_to(np.mod(b0 + 1, N_ORIENT)[:, None, :], cells.shape)
+    d = (np.take_along_axis(cells, i0, 2) * (1 - f) + np.take_along_axis(cells, i1, 2) * f)
+    d *= field.cell_weight[None, :, None]
+    return _normalise(d.reshape(n, -1).astype(np.float32))
 
 
 def _normalise(d: np.ndarray) -> np.ndarray:

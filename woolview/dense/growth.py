@@ -51,7 +51,7 @@ from ..fitting import fit_deformation
 from ..segment import edge_distance
 from .candidates import search_candidates
 from .coverage import coverage_mask, dense_grid
-from .descriptors import DescriptorField, describe, descriptor_field
+from .descriptors import DescriptorField, describe, describe_turned, descriptor_field
 from .features import RESIDUAL_SCALE, input_vector
 from .model import MLPWeights, load_weights
 from .seeds import spread_out, wide_seeds
@@ -140,12 +140,14 @@ def _model_settings(weights: MLPWeights, config: DenseConfig) -> tuple[float, in
     return float(meta.get("residual_scale", RESIDUAL_SCALE)), int(meta.get("trim", 1))
 
 
-def _local_rigid(d1: np.ndarray, n1: np.ndarray, n2: np.ndarray) -> np.ndarray:
-    """After position of ``d1`` under the rigid fit of its neighbours (B, k, 2)."""
+def _local_rigid(d1: np.ndarray, n1: np.ndarray, n2: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """After position of ``d1`` under the rigid fit of its neighbours (B, k, 2), and
+    that fit's rotation angle (radians)."""
     c1 = n1.mean(1)
     c2 = n2.mean(1)
     rot = best_rotation(n1 - c1[:, None], n2 - c2[:, None])
-    return c2 + np.einsum("bij,bj->bi", rot, d1 - c1)
+    return c2 + np.einsum("bij,bj->bi", rot, d1 - c1), np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
 
 
 def densify(
@@ -233,7 +235,9 @@ def densify(
         allowed = edge_distance(after_mask) > cfg.min_edge_distance
     fb = descriptor_field(pair.before, cfg.bin_size, roi=_roi(pts, shape))
     desc_b = describe(fb, pts)
-    del fb
+    turn = np.radians(cfg.turn_deg) if cfg.turn_deg < 180.0 else None
+    if turn is None:
+        del fb
     has_desc = np.einsum("ij,ij->i", desc_b, desc_b) > 0.5
     pts, desc_b = pts[has_desc], desc_b[has_desc]
     fa: DescriptorField = descriptor_field(pair.after, cfg.bin_size, roi=after_mask)
@@ -270,12 +274,17 @@ def densify(
             _, nb = st.tree.query(d1, k=cfg.k)
             nb = nb.reshape(len(batch), cfg.k)
             n1, n2 = st.inl_b[nb], st.inl_a[nb]
-            if cfg.predict == "neighbours":
-                centres = _local_rigid(d1, n1, n2)
-            else:
+            centres, angle = _local_rigid(d1, n1, n2)
+            if cfg.predict == "deformation":
                 centres = deformation.transform(d1)
+            desc = desc_b[batch]
+            if turn is not None:
+                turned = np.abs(angle) > turn
+                if turned.any():
+                    desc = desc.copy()
+                    desc[turned] = describe_turned(fb, d1[turned], angle[turned])
             t1 = time.perf_counter()
-            cxy, e = search_candidates(fa, desc_b[batch], centres, allowed,
+            cxy, e = search_candidates(fa, desc, centres, allowed,
                                        radius=cfg.search_radius, step=cfg.search_step,
                                        keep=cfg.candidates, refine=cfg.refine)
             t2 = time.perf_counter()
@@ -338,7 +347,7 @@ def densify(
         if len(left) <= cfg.k:
             break
         _, nb = st.tree.query(pf[left], k=cfg.k)
-        centres = _local_rigid(pf[left], st.inl_b[nb], st.inl_a[nb])
+        centres, _ = _local_rigid(pf[left], st.inl_b[nb], st.inl_a[nb])
         if seed_fields is None:
             if cfg.seed_bin_size in (None, cfg.bin_size):
                 seed_fields = (desc_b, fa)
