@@ -12,7 +12,9 @@ descriptors (every position of every search window) cost little more than
 the memory traffic. ``cv2.SIFT.compute`` with fixed-size keypoints gives the
 same kind of descriptor but at ~50 us each, too slow for windowed search.
 
-Descriptors are upright (orientation 0), as in dense SIFT, and unit length.
+Descriptors are upright (orientation 0), as in dense SIFT, and unit length;
+:func:`describe_turned` reads the same channels on a turned cell grid with the
+orientation bins shifted, for wool that rotated between the photos.
 """
 
 from __future__ import annotations

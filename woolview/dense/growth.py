@@ -18,7 +18,10 @@ accepted matches (``predict="deformation"``; the configured model through
 :func:`woolview.fitting.fit_deformation`, warm-started where it can be).
 On the 15 real pairs the first gives far fewer gross errors (moved-marker p90
 29 px against 56 px): ARAP, being rigid, lags behind the matches where the
-wool stretches. After the growth the rigidity filter of chapter 3 (eq. 3.2) is
+wool stretches. Where that rigid fit turned by more than ``turn_deg``, the
+point's descriptor is read turned with it
+(:func:`woolview.dense.descriptors.describe_turned`), so that wool which
+rotated between the photos is compared as unturned wool is. After the growth the rigidity filter of chapter 3 (eq. 3.2) is
 run once over sparse + added matches and the added ones it prunes are dropped.
 The deformation of sparse + added matches is then fitted by the caller with
 :func:`woolview.fitting.fit`, with whatever model the configuration names.
