@@ -336,3 +336,18 @@ def test_densify_turns_descriptors_with_wool_that_rotated():
     (n_upright, _), (n_turned, precision) = runs[180.0], runs[10.0]
     assert precision > 0.97
     assert n_turned > 1.5 * n_upright, runs
+
+
+def test_neighbour_angle_only_where_the_neighbours_agree():
+    from woolview.dense.growth import TURN_MAX_RMS, _local_rigid
+
+    rng = np.random.default_rng(4)
+    n1 = rng.uniform(-20, 20, (2, 5, 2)) + 100.0
+    rot = _rot(np.radians(25.0))
+    n2 = (n1 - 100.0) @ rot.T + 300.0
+    n2[1, 0] += (30.0, -25.0)  # one wrong neighbour match
+    d1 = np.full((2, 2), 100.0)
+    centres, angle = _local_rigid(d1, n1, n2)
+    np.testing.assert_allclose(centres[0], [300.0, 300.0], atol=1e-9)
+    np.testing.assert_allclose(np.degrees(angle[0]), 25.0, atol=1e-9)
+    assert angle[1] == 0.0 and TURN_MAX_RMS < 10.0

@@ -62,6 +62,9 @@ from .seeds import spread_out, wide_seeds
 __all__ = ["DenseResult", "densify"]
 
 STAGE = "dense"
+TURN_MAX_RMS = 2.0
+"""Largest RMS residual (px) of the neighbours' rigid fit whose rotation turns a
+descriptor (``dense.turn_deg``)."""
 
 
 @dataclass
@@ -146,11 +149,16 @@ def _model_settings(weights: MLPWeights, config: DenseConfig) -> tuple[float, in
 def _local_rigid(d1: np.ndarray, n1: np.ndarray, n2: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
     """After position of ``d1`` under the rigid fit of its neighbours (B, k, 2), and
-    that fit's rotation angle (radians)."""
+    that fit's rotation angle (radians) where the neighbours agree with it (RMS
+    residual at most :data:`TURN_MAX_RMS`), else 0: a neighbour set holding a wrong
+    match gives the centre roughly but its angle at random."""
     c1 = n1.mean(1)
     c2 = n2.mean(1)
     rot = best_rotation(n1 - c1[:, None], n2 - c2[:, None])
-    return c2 + np.einsum("bij,bj->bi", rot, d1 - c1), np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
+    fitted = c2[:, None] + np.einsum("bij,bkj->bki", rot, n1 - c1[:, None])
+    rms = np.sqrt(((n2 - fitted) ** 2).sum(-1).mean(-1))
+    angle = np.where(rms <= TURN_MAX_RMS, np.arctan2(rot[:, 1, 0], rot[:, 0, 0]), 0.0)
+    return c2 + np.einsum("bij,bj->bi", rot, d1 - c1), angle
 
 
 def densify(
