@@ -130,8 +130,9 @@ class DenseConfig(_Stage):
     candidates: int = Field(3, ge=1, le=16, description="best window positions kept per point")
     turn_deg: float = Field(
         10.0, ge=0.0, le=180.0, description="a point whose k nearest inliers turned by more "
-        "than this many degrees is described turned with them (wool that rotated between "
-        "the photos); 180: always upright")
+        "than this many degrees (by a rigid fit that holds them within 2 px RMS) is "
+        "described turned with them (wool that rotated between the photos); 180: always "
+        "upright")
     k: int = Field(5, ge=2, le=32, description="inlier neighbours of the geometric input (eq. 4.3)")
     threshold: float = Field(0.75, gt=0.0, lt=1.0, description="MLP inlier probability to accept")
     batch_size: int = Field(300, ge=1, le=10_000_000,
