@@ -61,7 +61,7 @@ from ..io.dataset import DatasetPair
 from ..io.images import load_image, save_image
 from .detect import COLOURS, Markers
 from .match import MarkerCorrespondences, draw_markers
-from .truth import load_marker_truth, load_marker_truths
+from .truth import load_marker_truths
 
 FORMATS: tuple[str, ...] = ("csv", "json", "labelme", "cvat")
 """Formats :func:`export_markers` can write."""
@@ -214,30 +214,13 @@ def _image_size(path: Path) -> tuple[int, int]:
     return int(w), int(h)
 
 
-def _unmarked_photo(path: Path | None) -> np.ndarray | None:
-    """An unmarked photo, where it exists and reads (else :func:`load_marker_truth`
-    warns and finds the markers by colour alone)."""
-    if path is None or not Path(path).is_file():
-        return None
-    try:
-        return load_image(path)
-    except WoolviewError:
-        return None
-
-
 def _load_record(pair: DatasetPair, cancel: CancelArg = None) -> _PairRecord:
     folder = _pair_folder(pair)
     step = str(pair.step)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        clean = tuple(_unmarked_photo(p) for p in (pair.before, pair.after))
-        moved = kept = None
-        if all(c is not None for c in clean):
-            corr, on_unmarked = load_marker_truths(pair, clean, cancel=cancel)
-            if on_unmarked is not None:
-                moved, kept = on_unmarked
-        else:  # markers found by colour alone where an unmarked photo is missing
-            corr = load_marker_truth(pair, cancel=cancel)
+        corr, on_unmarked = load_marker_truths(pair, cancel=cancel)
+        moved, kept = on_unmarked if on_unmarked is not None else (None, None)
     images: dict[str, Path | None] = {
         "before": pair.before,
         "after": pair.after,

@@ -29,6 +29,7 @@ def load_marker_truth(
     *,
     clean: tuple[np.ndarray | None, np.ndarray | None] | None = None,
     marked: tuple[np.ndarray, np.ndarray] | None = None,
+    read_clean: bool = True,
     max_distance: float = 40.0,
     rough_transform: str | np.ndarray = "affine",
     progress: ProgressCallback | None = None,
@@ -48,6 +49,9 @@ def load_marker_truth(
     marked : (before_markers, after_markers) arrays, optional
         The marker photos already in memory (e.g. resized to the pair); then the
         pair's marker paths are not read and need not exist.
+    read_clean : bool
+        Read the unmarked photos ``clean`` does not give (False: the markers of those
+        photos are found by colour alone).
     max_distance, rough_transform
         See :func:`~woolview.markers.match_markers`.
     progress : callable(stage, fraction), optional
@@ -76,7 +80,9 @@ def load_marker_truth(
     found = []
     for k, (image, path) in enumerate(zip(marked, (pair.before, pair.after))):
         check_cancel(cancel)
-        reference = given[k] if given[k] is not None else _optional_image(path)
+        reference = given[k]
+        if reference is None and read_clean:
+            reference = _optional_image(path)
         if reference is not None and reference.shape != image.shape:
             reference = None
         found.append(detect_markers(image, clean=reference))
@@ -102,7 +108,7 @@ def _optional_image(path) -> np.ndarray | None:
 
 def load_marker_truths(
     pair: DatasetPair,
-    clean: tuple[np.ndarray, np.ndarray],
+    clean: tuple[np.ndarray | None, np.ndarray | None] | None = None,
     *,
     cancel: CancelArg = None,
 ) -> tuple[MarkerCorrespondences, tuple[MarkerCorrespondences, np.ndarray] | None]:
@@ -111,8 +117,10 @@ def load_marker_truths(
     Parameters
     ----------
     pair : DatasetPair
-    clean : (before, after) arrays
-        The unmarked photos (the registration's inputs).
+    clean : (before, after) arrays, optional
+        The unmarked photos already in memory (the registration's inputs); a missing
+        entry is read from the pair (with a warning where it cannot be, as in
+        :func:`load_marker_truth`).
     cancel : CancelToken or callable, optional
 
     Returns
@@ -120,7 +128,7 @@ def load_marker_truths(
     (truth, moved)
         ``truth`` as :func:`load_marker_truth` finds it; ``moved`` is
         :func:`~woolview.markers.unmarked.unmarked_truth`'s ``(truth, kept)``, or None
-        when a marker photo differs in size from its unmarked photo.
+        when an unmarked photo is missing or differs in size from its marker photo.
 
     Raises
     ------
@@ -132,9 +140,12 @@ def load_marker_truths(
     marked = None
     if pair.before_markers is not None and pair.after_markers is not None:
         marked = (load_image(pair.before_markers), load_image(pair.after_markers))
+    given = clean if clean is not None else (None, None)
+    clean = tuple(c if c is not None else _optional_image(path)
+                  for c, path in zip(given, (pair.before, pair.after)))
     # without marker photos this raises the DatasetError that says which is missing
-    truth = load_marker_truth(pair, clean=clean, marked=marked, cancel=cancel)
-    if any(m.shape[:2] != c.shape[:2] for m, c in zip(marked, clean)):
+    truth = load_marker_truth(pair, clean=clean, marked=marked, read_clean=False,
+                              cancel=cancel)
+    if any(c is None or m.shape[:2] != c.shape[:2] for m, c in zip(marked, clean)):
         return truth, None
     return truth, unmarked_truth(truth, marked, clean)
-
