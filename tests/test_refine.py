@@ -58,6 +58,29 @@ def test_removed_wool_gets_no_correspondence(sample):
     assert np.isnan(out.disagreement_at(mx.shape)[sample.removed]).all()
 
 
+def test_the_flow_across_the_tear_is_left_out(sample):
+    """Beside the tear the before photo has wool and the after photo none; the flow
+    there drags the wool beside it back from the tear, so it is left out."""
+    import cv2
+
+    mx, my = _offset_map(sample, 0.0, 0.0)
+    near_tear = cv2.distanceTransform((~sample.removed).astype(np.uint8), cv2.DIST_L2, 5)
+
+    def near_errors(cfg):
+        m = flow_refinement(sample.before, sample.after, sample.before_mask, sample.after_mask,
+                            mx, my, config=cfg).matches
+        ix, iy = np.rint(m.before_xy).astype(int).T
+        err = np.linalg.norm(m.after_xy - _truth_at(sample, m.before_xy), axis=1)
+        return near_tear[iy, ix], err
+
+    assert RefineConfig().removed_margin_px == 24
+    d0, e0 = near_errors(RefineConfig(spacing=4, removed_margin_px=0))
+    d, e = near_errors(RefineConfig(spacing=4))
+    assert np.percentile(e0[d0 < 30], 90) > 1.0
+    assert d.min() > 20 and np.percentile(e[d < 30], 90) < 0.6
+    assert np.median(e) < 0.1
+
+
 def test_an_exact_map_stays_put_and_repeats(sample):
     mx, my = _offset_map(sample, 0.0, 0.0)
     args = (sample.before, sample.after, sample.before_mask, sample.after_mask, mx, my)

@@ -253,6 +253,10 @@ class RefineConfig(_Stage):
     margin_px: int = Field(
         5, ge=0, le=256, description="kept wool this close to removed wool or the fleece edge "
         "is left out")
+    removed_margin_px: int = Field(
+        24, ge=0, le=1024, description="kept wool this close to removed wool is left out: "
+        "the flow across the tear, where the before photo has wool and the after photo "
+        "none, drags the wool beside it back from the tear")
     spacing: int = Field(16, ge=2, le=512, description="one correspondence per cell of this size, px")
     weight: float = Field(
         1.0, ge=0.0, le=MAX_ORIGIN_WEIGHT, description="weight of each refinement correspondence")

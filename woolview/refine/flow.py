@@ -9,7 +9,12 @@ really is. The flow is trusted only where
 
 * the wool is kept: the map takes it inside the after fleece, at least
   ``margin_px`` from removed wool and from the fleece's edge (so removed wool is
-  never filled in: nothing there is measured, and nothing is moved into it);
+  never filled in: nothing there is measured, and nothing is moved into it), and
+  at least ``removed_margin_px`` from removed wool: across the tear the before
+  photo has wool and the after photo cloth, and the flow of the wool beside it,
+  smoothed over that, falls short of the tear (on generated pairs with an exact
+  map, the correspondences within 30 px of the tear had a p90 error of 1.8 px
+  with no such margin and 0.2-0.5 px with 24 px);
 * the forward flow (before -> warped after) and the backward flow (warped after
   -> before) agree to ``consistency_px`` (occlusions, wool that turned over or came
   from underneath, and texture-less stretched fibres fail this);
@@ -122,9 +127,10 @@ def dis_flow(reference: np.ndarray, moving: np.ndarray, preset: str = "medium") 
 
 
 def kept_wool(before_mask: np.ndarray, after_mask: np.ndarray, map_x: np.ndarray,
-              map_y: np.ndarray, margin: int = 0) -> np.ndarray:
+              map_y: np.ndarray, margin: int = 0, removed_margin: int = 0) -> np.ndarray:
     """Before pixels whose mapped position lies on the after fleece, at least ``margin``
-    px from wool that does not (removed wool, the outside)."""
+    px from wool that does not (removed wool, the outside) and at least
+    ``removed_margin`` px from removed wool."""
     mx = np.nan_to_num(map_x, nan=-1e6).astype(np.float32)
     my = np.nan_to_num(map_y, nan=-1e6).astype(np.float32)
     on_after = cv2.remap(np.asarray(after_mask, np.uint8) * 255, mx, my, cv2.INTER_LINEAR,
@@ -133,6 +139,11 @@ def kept_wool(before_mask: np.ndarray, after_mask: np.ndarray, map_x: np.ndarray
     if margin > 0:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin + 1, 2 * margin + 1))
         kept = cv2.erode(kept.astype(np.uint8), k, borderValue=0).astype(bool)
+    if removed_margin > 0:
+        removed = np.asarray(before_mask, bool) & ~on_after
+        if removed.any():
+            near = cv2.distanceTransform((~removed).astype(np.uint8), cv2.DIST_L2, 5)
+            kept &= near > removed_margin
     return kept
 
 
@@ -210,7 +221,8 @@ def flow_refinement(
     warped = cv2.remap(to_grey(after), np.nan_to_num(map_x, nan=-1e6),
                        np.nan_to_num(map_y, nan=-1e6), cv2.INTER_LINEAR,
                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    kept = kept_wool(before_mask, after_mask, map_x, map_y, cfg.margin_px)
+    kept = kept_wool(before_mask, after_mask, map_x, map_y, cfg.margin_px,
+                     cfg.removed_margin_px)
     s = float(cfg.scale)
     size = (max(8, round(w * s)), max(8, round(h * s)))
     sx, sy = size[0] / w, size[1] / h
