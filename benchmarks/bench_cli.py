@@ -1,7 +1,7 @@
 """Wall time of the whole ``woolview register`` process, this checkout against a baseline.
 
     python benchmarks/bench_cli.py [DATASET] [--pair fleece00/00] [--presets rigid,sparse,dense]
-                                   [--baseline 2037ec6] [--runs 3]
+                                   [--baseline 2037ec6] [--baseline-python PYTHON] [--runs 3]
 
 Each run is a fresh process, ``python -m woolview.cli register BEFORE AFTER -o OUT
 --preset P -q``, into a fresh output folder, timed from its start to its exit
@@ -14,7 +14,9 @@ The baseline is a commit (default ``2037ec6``, the code as of issue 15) checked 
 with ``git worktree add --detach`` into a temporary folder, removed afterwards; each
 tree is run with ``PYTHONPATH`` pointing at it (and the working directory outside
 both), and a process started the same way prints which ``woolview`` it imports
-before any timing. "now" is this checkout's working tree as it is, uncommitted
+before any timing. ``--baseline-python`` runs the baseline with another interpreter
+(another environment's libraries: ``--baseline HEAD --baseline-python V/bin/python``
+times one tree under two environments). "now" is this checkout's working tree as it is, uncommitted
 edits included.
 
 Also printed: ``register()``'s own stage seconds (``report.json``, median of the
@@ -52,21 +54,25 @@ def _env(tree: Path) -> dict[str, str]:
     return env
 
 
-def _imported_from(tree: Path, cwd: Path) -> str:
-    """The ``woolview`` package a process started like the timed ones imports."""
-    code = "import woolview, woolview.cli; print(woolview.__file__)"
-    out = subprocess.run([sys.executable, "-c", code], env=_env(tree), cwd=cwd, check=True,
-                         capture_output=True, text=True).stdout.strip()
+def _imported_from(tree: Path, cwd: Path, python: str) -> str:
+    """The ``woolview`` package a process started like the timed ones imports, and the
+    versions of the libraries it uses."""
+    code = ("import woolview, woolview.cli, numpy, scipy, cv2; print(woolview.__file__); "
+            "print(f'numpy {numpy.__version__}, scipy {scipy.__version__}, "
+            "opencv {cv2.__version__}')")
+    lines = subprocess.run([python, "-c", code], env=_env(tree), cwd=cwd, check=True,
+                           capture_output=True, text=True).stdout.strip().splitlines()
+    out, versions = lines[0], lines[-1]
     if Path(out).resolve().parent != (tree / "woolview").resolve():
         raise SystemExit(f"a process with PYTHONPATH={tree} imports woolview from {out}, "
                          "not from that tree")
-    return out
+    return f"{out} ({python}: {versions})"
 
 
-def _run_once(tree: Path, cwd: Path, before: Path, after: Path, preset: str,
+def _run_once(tree: Path, python: str, cwd: Path, before: Path, after: Path, preset: str,
               out: Path) -> tuple[float, dict]:
     """Seconds of one whole ``woolview register`` process, and its report.json."""
-    cmd = [sys.executable, "-m", "woolview.cli", "register", str(before), str(after),
+    cmd = [python, "-m", "woolview.cli", "register", str(before), str(after),
            "-o", str(out), "--preset", preset, "-q"]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=_env(tree), cwd=cwd, capture_output=True, text=True)
@@ -102,6 +108,8 @@ def main() -> None:
     ap.add_argument("--presets", default="rigid,sparse,dense")
     ap.add_argument("--baseline", default=DEFAULT_BASELINE,
                     help="commit to time beside this checkout (default %(default)s)")
+    ap.add_argument("--baseline-python", default=sys.executable,
+                    help="interpreter that runs the baseline (default: this one)")
     ap.add_argument("--no-baseline", action="store_true", help="time this checkout only")
     ap.add_argument("--runs", type=int, default=3)
     args = ap.parse_args()
@@ -118,6 +126,7 @@ def main() -> None:
     cwd = tmp / "cwd"
     cwd.mkdir()
     trees: dict[str, Path] = {"now": ROOT}
+    pythons = {"now": sys.executable, "baseline": args.baseline_python}
     worktree = None
     try:
         if not args.no_baseline:
@@ -135,7 +144,7 @@ def main() -> None:
         if worktree is not None:
             labels["baseline"] = f"baseline = {args.baseline} ({_git('log', '-1', '--format=%cs', args.baseline)})"
         for name, tree in trees.items():
-            print(f"  {labels[name]}: imports {_imported_from(tree, cwd)}")
+            print(f"  {labels[name]}: imports {_imported_from(tree, cwd, pythons[name])}")
         print()
 
         seconds: dict[tuple[str, str], list[float]] = {}
@@ -145,7 +154,7 @@ def main() -> None:
         for preset in presets:
             for name, tree in trees.items():
                 n += 1
-                t, _ = _run_once(tree, cwd, before, after, preset, tmp / f"out{n}")
+                t, _ = _run_once(tree, pythons[name], cwd, before, after, preset, tmp / f"out{n}")
                 print(f"{preset:<7} {name:<9} warm-up {t:6.2f} s", flush=True)
                 shutil.rmtree(tmp / f"out{n}")
             last: dict[str, Path] = {}
@@ -153,7 +162,7 @@ def main() -> None:
                 for name, tree in trees.items():
                     n += 1
                     out = tmp / f"out{n}"
-                    t, report = _run_once(tree, cwd, before, after, preset, out)
+                    t, report = _run_once(tree, pythons[name], cwd, before, after, preset, out)
                     seconds.setdefault((preset, name), []).append(t)
                     st = stages.setdefault((preset, name), {})
                     for k, v in report["seconds"].items():
