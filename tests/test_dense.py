@@ -222,7 +222,7 @@ def test_spread_out_keeps_one_point_per_cell():
     assert len(spread_out(np.zeros((0, 2)), 5)) == 0
 
 
-def _seed_case(after_of):
+def _seed_case(after_of, tau: float = 0.5):
     import cv2
 
     from woolview.dense.descriptors import describe, descriptor_field
@@ -236,7 +236,7 @@ def _seed_case(after_of):
     after = after_of(before, rng)
     return pts, wide_seeds(descriptor_field(after, 6), desc, pts.astype(float), pts.astype(float),
                            np.ones(after.shape[:2], bool), load_weights(),
-                           radius=100, step=4, ratio=0.9, filter_k=8, tau=0.5, k=5,
+                           radius=100, step=4, ratio=0.9, filter_k=8, tau=tau, k=5,
                            threshold=0.5, residual_scale=12.0)
 
 
@@ -253,6 +253,17 @@ def test_wide_seeds_find_a_flap_that_slid_far():
 def test_wide_seeds_reject_unrelated_wool():
     pts, res = _seed_case(lambda b, rng: rng.uniform(0, 255, b.shape).astype(np.uint8))
     assert len(res.index) <= 0.1 * len(pts)
+
+
+def test_rigidity_filters_off_with_tau_zero():
+    """``post_filter_tau=0`` is documented as off: the seeds' filter is left out too."""
+    shift = np.array([70, -12])
+    slide = lambda b, rng: np.roll(b, (shift[1], shift[0]), axis=(0, 1))  # noqa: E731
+    pts, res = _seed_case(slide)
+    _, off = _seed_case(slide, tau=0.0)
+    assert off.rigid == off.distinctive >= res.rigid
+    np.testing.assert_allclose(off.after_xy - pts[off.index],
+                               np.tile(shift, (len(off.index), 1)), atol=2.0)
 
 
 def test_saving_a_model_is_atomic(tmp_path, monkeypatch):

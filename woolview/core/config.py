@@ -160,7 +160,8 @@ class DenseConfig(_Stage):
     )
     post_filter_tau: float = Field(
         0.5, ge=0.0, description="ARAP rigidity filter (eq. 3.2) over sparse + added matches "
-        "after the growth; added matches it prunes are dropped (0: off)"
+        "after the growth, and over the wide seed search's candidates; added matches it prunes are "
+        "dropped (0: off)"
     )
     post_filter_k: int = Field(8, ge=2, le=64, description="graph neighbours of that filter")
     filter_every: int = Field(

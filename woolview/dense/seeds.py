@@ -112,7 +112,8 @@ def wide_seeds(
         Keep a point when its best distance is below ``ratio`` times the
         second-best local minimum's (a point with one local minimum passes).
     filter_k, tau : int, float
-        Rigidity filter over the distinctive candidates alone (eq. 3.2).
+        Rigidity filter over the distinctive candidates alone (eq. 3.2); ``tau``
+        0 leaves it out, as it does the growth's post filter.
     k, threshold, residual_scale, trim
         MLP neighbours (the nearest fellow survivors), acceptance threshold and
         input settings (as in the growth).
@@ -134,7 +135,8 @@ def wide_seeds(
         return _empty(k, n, len(sel))
     b = np.asarray(points, np.float64)[sel]
     a = xy[sel, 0].astype(np.float64)
-    keep = arap_filter(b, a, k=filter_k, tau=tau, cancel=cancel).inliers
+    keep = (arap_filter(b, a, k=filter_k, tau=tau, cancel=cancel).inliers if tau > 0
+            else np.ones(len(sel), bool))
     distinctive = len(sel)
     sel, b, a = sel[keep], b[keep], a[keep]
     if len(sel) <= k:
