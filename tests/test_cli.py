@@ -135,6 +135,27 @@ def test_interrupt_before_the_command_runs_says_so(tmp_path, monkeypatch, capsys
         monkeypatch.undo()
 
 
+def test_interrupt_while_the_command_line_loads_says_so(tmp_path):
+    """Ctrl-C while the command line imports typer and rich: one line, exit 130."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, runpy\n"
+        "class Stop:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'typer':\n"
+        "            raise KeyboardInterrupt\n"
+        "sys.meta_path.insert(0, Stop())\n"
+        "sys.argv = ['woolview', '--help']\n"
+        "runpy.run_module('woolview.cli', run_name='__main__')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=tmp_path, timeout=120)
+    assert done.returncode == 130, done.stderr
+    assert done.stderr.strip().splitlines() == ["error: interrupted"]
+
+
 def test_console_run_skips_only_a_clean_shutdown(tmp_path, monkeypatch):
     """The console script leaves without the interpreter's shutdown only after a command
     that finished cleanly; its output is flushed and its folder complete either way."""

@@ -144,9 +144,10 @@ def test_register_killed_at_random_moments(tmp_path: Path) -> None:
         elif sig == signal.SIGKILL:
             assert rc == -signal.SIGKILL, what
         elif rc == -signal.SIGINT:
-            # Ctrl-C while the interpreter still imports the command line (typer, rich),
-            # before any woolview code runs: Python's own exit, and nothing touched
-            assert delay < 1.0 and _listing(out) == untouched, what
+            # Ctrl-C while the interpreter starts, before it reaches the command line
+            # (whose imports turn Ctrl-C into "interrupted"): Python's own exit, and
+            # nothing touched
+            assert "woolview/cli.py" not in err and _listing(out) == untouched, (what, err)
         else:
             expected = 130 if sig == signal.SIGINT else 143
             assert rc == expected, (what, err)

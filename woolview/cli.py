@@ -18,11 +18,17 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import NoReturn, Optional
 
-import typer
-from rich.console import Console
-from rich.markup import escape
+try:
+    import typer
+    from rich.console import Console
+    from rich.markup import escape
 
-from .core.errors import WoolviewError
+    from .core.errors import WoolviewError
+except KeyboardInterrupt:
+    # Ctrl-C while the command line itself loads (typer and rich take a few tenths of a
+    # second): nothing has been read or written yet
+    sys.stderr.write("error: interrupted\n")
+    raise SystemExit(130) from None
 
 app = typer.Typer(
     add_completion=False,
