@@ -96,8 +96,80 @@ def test_flann_search_in_two_halves_equals_one_search(monkeypatch):
 
     query, train = feats(2600), feats(2400)
     assert len(query) >= match._SPLIT_QUERIES
-    split = match._knn(query, train, k=2, seed=5)
+    split = match._knn(query, train, k=2, seed=5, matcher="flann")
     monkeypatch.setattr(match, "_SPLIT_QUERIES", 10**9)
-    whole = match._knn(query, train, k=2, seed=5)
+    whole = match._knn(query, train, k=2, seed=5, matcher="flann")
     assert np.array_equal(split[0], whole[0]) and np.array_equal(split[1], whole[1])
     assert (split[0][:, 0] >= 0).all()
+
+
+def _random_features(rng, n, spread=100.0, offset=0.0):
+    from woolview.core.types import Features
+
+    desc = np.floor(rng.random((n, 128)) * spread + offset).astype(np.float32)
+    return Features(xy=rng.random((n, 2)) * 1000, descriptors=desc, size=np.ones(n),
+                    angle=np.zeros(n), response=np.ones(n), method="sift", binary=False)
+
+
+def test_exact_search_finds_the_true_nearest_neighbours():
+    """The exact search gives OpenCV's brute-force neighbours and distances; FLANN's
+    approximate search misses some of them."""
+    import woolview.features.match as match
+
+    rng = np.random.default_rng(11)
+    query, train = _random_features(rng, 700), _random_features(rng, 600)
+    idx, dist = match._knn(query, train, k=2, matcher="exact")
+    brute = cv2.BFMatcher(cv2.NORM_L2).knnMatch(query.descriptors, train.descriptors, k=2)
+    assert np.array_equal(idx, [[m.trainIdx for m in row] for row in brute])
+    assert np.allclose(dist, [[m.distance for m in row] for row in brute], rtol=1e-6)
+    approx, _ = match._knn(query, train, k=2, matcher="flann")
+    assert (approx[:, 0] != idx[:, 0]).any()
+
+
+def test_exact_matches_do_not_depend_on_unrelated_keypoints():
+    """Keypoints added elsewhere (at the fleece's edge, say) that are no one's nearest
+    neighbour leave every other match as it was: the search is exact."""
+    from woolview.core.types import Features
+
+    rng = np.random.default_rng(4)
+    base = _random_features(rng, 900)
+    # the after photo: the same descriptors, lightly changed, at moved positions
+    after = Features(xy=base.xy + 5.0, descriptors=base.descriptors + np.floor(
+        rng.random(base.descriptors.shape) * 6).astype(np.float32), size=base.size,
+        angle=base.angle, response=base.response, method="sift", binary=False)
+    far = _random_features(rng, 300, spread=50.0, offset=400.0)  # nowhere near
+    more = Features(xy=np.vstack([after.xy, far.xy]),
+                    descriptors=np.vstack([after.descriptors, far.descriptors]),
+                    size=np.ones(1200), angle=np.zeros(1200), response=np.ones(1200),
+                    method="sift", binary=False)
+    plain = match_features(base, after, ratio=0.8, matcher="exact")
+    added = match_features(base, more, ratio=0.8, matcher="exact")
+    assert len(plain) > 800
+    assert np.array_equal(plain.before_xy, added.before_xy)
+    assert np.array_equal(plain.after_xy, added.after_xy)
+
+
+def test_auto_matcher_is_exact_up_to_its_limit(monkeypatch):
+    import woolview.features.match as match
+
+    calls = []
+    real = match._flann_knn
+    monkeypatch.setattr(match, "_flann_knn", lambda *a: calls.append(1) or real(*a))
+    rng = np.random.default_rng(2)
+    query, train = _random_features(rng, 300), _random_features(rng, 200)
+    exact = match._knn(query, train, k=2, matcher="exact")
+    assert np.array_equal(match._knn(query, train, k=2)[0], exact[0]) and not calls
+    monkeypatch.setattr(match, "EXACT_MAX_PAIRS", 300 * 200 - 1)
+    match._knn(query, train, k=2)
+    assert calls
+    with pytest.raises(ValueError, match="unknown matcher"):
+        match._knn(query, train, k=2, matcher="annoy")
+
+
+def test_matcher_is_a_checked_setting():
+    from woolview.core.config import preset
+
+    assert preset("sparse").features.matcher == "auto"
+    assert preset("sparse", **{"features.matcher": "flann"}).features.matcher == "flann"
+    with pytest.raises(ConfigError, match="features.matcher"):
+        preset("sparse", **{"features.matcher": "brute"})

@@ -134,7 +134,8 @@ def register(
             scale=detection_scale(pair.shape, fcfg.detect_size), max_features=fcfg.max_features,
         )
     with timed(timings, "match", progress, cancel):
-        putative = match_features(fb, fa, ratio=fcfg.ratio, mutual=fcfg.mutual, seed=config.seed)
+        putative = match_features(fb, fa, ratio=fcfg.ratio, mutual=fcfg.mutual, seed=config.seed,
+                                  matcher=fcfg.matcher)
     from .fitting import fit, fit_deformation
 
     with timed(timings, "filter", progress, cancel):

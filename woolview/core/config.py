@@ -62,6 +62,9 @@ class FeatureConfig(_Stage):
     )
     ratio: float = Field(0.8, gt=0.0, le=1.0, description="Lowe ratio")
     mutual: bool = False
+    matcher: Literal["auto", "exact", "flann"] = Field(
+        "auto", description="nearest descriptors: exact, FLANN's approximate kd-trees, or "
+                            "auto (exact up to 2e8 descriptor pairs)")
 
 
 class FilterConfig(_Stage):
@@ -293,7 +296,9 @@ class RegistrationConfig(_Stage):
         "correspondences, then the deformation is fitted again")
     flow: RefineConfig = RefineConfig()
     seed: int = Field(
-        0, ge=0, le=INT32_MAX, description="seeds FLANN, RANSAC and TPS thinning (a C int)"
+        0, ge=0, le=INT32_MAX,
+        description="seeds FLANN (features.matcher=flann, or auto above its exact limit), "
+                    "RANSAC and TPS thinning (a C int)"
     )
 
     @model_validator(mode="after")

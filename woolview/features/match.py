@@ -1,4 +1,12 @@
-"""Descriptor matching with Lowe's ratio test, optionally mutual."""
+"""Descriptor matching with Lowe's ratio test, optionally mutual.
+
+Float descriptors are searched exactly (squared distances from one matrix product per
+block of queries) up to :data:`EXACT_MAX_PAIRS` query-train pairs, and with FLANN's
+randomised kd-trees above that. An approximate search depends on the whole train set
+(its forest), so a few keypoints more or less at the fleece's edge change which
+neighbours it finds for 20-25 % of the queries across the photo; the exact nearest
+neighbour of a descriptor depends on nothing but the two descriptor sets.
+"""
 
 from __future__ import annotations
 
@@ -10,11 +18,23 @@ import numpy as np
 from ..core.types import Features, Matches
 
 
-def _knn(query: Features, train: Features, k: int = 2, seed: int = 0
-         ) -> tuple[np.ndarray, np.ndarray]:
+EXACT_MAX_PAIRS = 200_000_000
+"""Largest ``len(query) * len(train)`` searched exactly by the ``auto`` matcher (14,000
+descriptors a photo; a 2464 x 1028 pair detected at 1280 px has about 7,000)."""
+
+_EXACT_BLOCK = 256
+"""Queries per matrix product of :func:`_exact_knn` (256 x 7,000 floats: 7 MB)."""
+
+MATCHERS = ("auto", "exact", "flann")
+
+
+def _knn(query: Features, train: Features, k: int = 2, seed: int = 0,
+         matcher: str = "auto") -> tuple[np.ndarray, np.ndarray]:
     """Indices and distances of the ``k`` nearest train descriptors per query.
 
-    Float descriptors go through FLANN's randomised kd-trees, seeded through
+    Binary descriptors are compared exhaustively (Hamming). Float descriptors with
+    ``matcher="exact"`` (or ``"auto"`` up to :data:`EXACT_MAX_PAIRS` pairs) go
+    through :func:`_exact_knn`; otherwise through FLANN's randomised kd-trees, seeded through
     OpenCV's generator so that a run repeats exactly. From :data:`_SPLIT_QUERIES`
     queries on, the two halves of the queries are searched on two threads, each in
     a forest built from the same seed (OpenCV's generator is per thread): the same
@@ -26,6 +46,11 @@ def _knn(query: Features, train: Features, k: int = 2, seed: int = 0
     dist = np.full((n, k), np.inf)
     if n == 0 or len(train) < k:
         return idx, dist
+    if matcher not in MATCHERS:
+        raise ValueError(f"unknown matcher {matcher!r}; choose one of {', '.join(MATCHERS)}")
+    if not query.binary and (matcher == "exact" or (
+            matcher == "auto" and n * len(train) <= EXACT_MAX_PAIRS)):
+        return _exact_knn(query.descriptors, train.descriptors, k)
     cv2.setRNGSeed(seed)
     if query.binary:
         knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(query.descriptors, train.descriptors, k=k)
@@ -44,6 +69,40 @@ def _knn(query: Features, train: Features, k: int = 2, seed: int = 0
         q = row[0].queryIdx
         idx[q] = [m.trainIdx for m in row]
         dist[q] = [m.distance for m in row]
+    return idx, dist
+
+
+def _exact_knn(query: np.ndarray, train: np.ndarray, k: int
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` nearest ``train`` rows of each ``query`` row (L2), exactly.
+
+    Squared distances ``|q|^2 + |t|^2 - 2 q.t`` come from one float32 matrix product
+    per :data:`_EXACT_BLOCK` queries (``|q|^2`` is the same along a row, so it is added
+    to the chosen distances only); the nearest is taken out and the next found, ``k``
+    times. Ties go to the lowest train index. For SIFT descriptors (integers below
+    256, 128 of them) every term is an integer below 2^24, so the float32 distances
+    are exact.
+    """
+    q = np.ascontiguousarray(query, dtype=np.float32)
+    t = np.ascontiguousarray(train, dtype=np.float32)
+    n = len(q)
+    idx = np.empty((n, k), dtype=np.int64)
+    dist = np.empty((n, k))
+    q_sq = np.einsum("ij,ij->i", q, q)
+    t_sq = np.einsum("ij,ij->i", t, t)
+    t_t = np.ascontiguousarray(-2.0 * t.T, dtype=np.float32)
+    for start in range(0, n, _EXACT_BLOCK):
+        stop = min(n, start + _EXACT_BLOCK)
+        d = q[start:stop] @ t_t
+        d += t_sq[None, :]
+        rows = np.arange(stop - start)
+        for j in range(k):
+            best = d.argmin(axis=1)
+            idx[start:stop, j] = best
+            dist[start:stop, j] = d[rows, best]
+            d[rows, best] = np.inf
+    dist += q_sq[:, None]
+    np.sqrt(np.maximum(dist, 0.0), out=dist)
     return idx, dist
 
 
@@ -74,6 +133,7 @@ def match_features(
     ratio: float = 0.8,
     mutual: bool = False,
     seed: int = 0,
+    matcher: str = "auto",
 ) -> Matches:
     """Putative before->after matches by Lowe's ratio test.
 
@@ -88,6 +148,9 @@ def match_features(
         same keypoint (cross-check).
     seed : int
         Seed of the approximate nearest-neighbour search.
+    matcher : {"auto", "exact", "flann"}
+        Nearest-neighbour search of float descriptors (see the module docstring):
+        ``auto`` is exact up to :data:`EXACT_MAX_PAIRS` query-train pairs.
 
     Returns
     -------
@@ -96,13 +159,13 @@ def match_features(
     """
     if before.binary != after.binary:
         raise ValueError("cannot match binary against float descriptors")
-    idx, dist = _knn(before, after, k=2, seed=seed)
+    idx, dist = _knn(before, after, k=2, seed=seed, matcher=matcher)
     valid = idx[:, 0] >= 0
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(dist[:, 1] > 0, dist[:, 0] / dist[:, 1], 1.0)
     keep = valid & (r < ratio)
     if mutual and keep.any():
-        back_idx, _ = _knn(after, before, k=2, seed=seed)
+        back_idx, _ = _knn(after, before, k=2, seed=seed, matcher=matcher)
         q = np.nonzero(keep)[0]
         keep[q] = back_idx[idx[q, 0], 0] == q
     q = np.nonzero(keep)[0]
