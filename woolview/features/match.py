@@ -2,10 +2,11 @@
 
 Float descriptors are searched exactly (squared distances from one matrix product per
 block of queries) up to :data:`EXACT_MAX_PAIRS` query-train pairs, and with FLANN's
-randomised kd-trees above that. An approximate search depends on the whole train set
-(its forest), so a few keypoints more or less at the fleece's edge change which
-neighbours it finds for 20-25 % of the queries across the photo; the exact nearest
-neighbour of a descriptor depends on nothing but the two descriptor sets.
+randomised kd-trees above that. What an approximate search finds depends on its forest,
+built from the whole train set, so a few keypoints more or less at the fleece's edge
+change the neighbours it finds across the photo (it misses the true nearest neighbour of
+about a fifth of the queries of a rig photo); a query's exact neighbours change only when
+a descriptor nearer than them comes or goes.
 """
 
 from __future__ import annotations
@@ -41,13 +42,13 @@ def _knn(query: Features, train: Features, k: int = 2, seed: int = 0,
     forest, so the same neighbours as one search of all, in 0.1 s instead of 0.17 s
     for 7,000 SIFT descriptors of a 2464 x 1028 photo.
     """
+    if matcher not in MATCHERS:
+        raise ValueError(f"unknown matcher {matcher!r}; choose one of {', '.join(MATCHERS)}")
     n = len(query)
     idx = np.full((n, k), -1, dtype=np.int64)
     dist = np.full((n, k), np.inf)
     if n == 0 or len(train) < k:
         return idx, dist
-    if matcher not in MATCHERS:
-        raise ValueError(f"unknown matcher {matcher!r}; choose one of {', '.join(MATCHERS)}")
     if not query.binary and (matcher == "exact" or (
             matcher == "auto" and n * len(train) <= EXACT_MAX_PAIRS)):
         return _exact_knn(query.descriptors, train.descriptors, k)
