@@ -5,8 +5,8 @@ block of queries) up to :data:`EXACT_MAX_PAIRS` query-train pairs, and with FLAN
 randomised kd-trees above that. What an approximate search finds depends on its forest,
 built from the whole train set, so a few keypoints more or less at the fleece's edge
 change the neighbours it finds across the photo (it misses the true nearest neighbour of
-about a fifth of the queries of a rig photo); a query's exact neighbours change only when
-a descriptor nearer than them comes or goes.
+about a quarter of the queries of a rig photo); a query's exact neighbours change only
+when a descriptor nearer than them comes or goes (``benchmarks/bench_match.py``).
 """
 
 from __future__ import annotations
