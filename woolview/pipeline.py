@@ -72,7 +72,7 @@ def filter_matches(putative: Matches, config: RegistrationConfig, *,
             f"only {n} putative matches (need at least {fc.min_matches}); "
             "are both photos of the same fleece?"
         )
-    from .filtering import arap_filter, ransac_filter
+    from .filtering import arap_filter, ransac_filter, refilter_pruned
 
     if fc.method == "ransac":
         inliers, _ = ransac_filter(
@@ -84,7 +84,10 @@ def filter_matches(putative: Matches, config: RegistrationConfig, *,
         putative.before_xy, putative.after_xy, k=fc.k, tau=fc.tau,
         progress=progress, cancel=cancel,
     )
-    return result.inliers
+    if fc.pruned_rounds == 0:
+        return result.inliers
+    return refilter_pruned(putative.before_xy, putative.after_xy, result.inliers, k=fc.k,
+                           tau=fc.tau, rounds=fc.pruned_rounds, cancel=cancel)
 
 
 def register(

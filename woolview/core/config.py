@@ -71,6 +71,9 @@ class FilterConfig(_Stage):
     method: Literal["none", "ransac", "arap"] = "arap"
     k: int = Field(8, ge=2, le=64, description="ARAP filter graph neighbours")
     tau: float = Field(0.5, gt=0.0, description="ARAP filter residual threshold (eq. 3.2)")
+    pruned_rounds: int = Field(
+        0, ge=0, le=8, description="ARAP filter: times the pruned matches are filtered again "
+        "on their own and the survivors kept (a flap that slid as a whole; 0: off)")
     ransac_model: Literal["affine", "similarity"] = "affine"
     ransac_threshold: float = Field(8.0, gt=0.0, description="RANSAC reprojection px")
     min_matches: int = Field(10, ge=3, le=INT32_MAX, description="fewer kept matches is an error")
@@ -332,6 +335,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "sparse": {
         "filter.method": "arap",
+        "filter.pruned_rounds": 1,
         "deform.method": "arap",
     },
     "dense": {
@@ -350,8 +354,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 """Named thesis variants: ``rigid`` = SIFT + RANSAC + affine; ``sparse`` = SIFT +
-ARAP filter + ARAP deformation (chapter 3 with the section 4.6 deformation);
-``dense`` = ``sparse`` + the sparse-to-dense growth of chapter 4 + the photometric
+ARAP filter + ARAP deformation (chapter 3 with the section 4.6 deformation), the
+filter run once more over the matches it pruned (:func:`woolview.filtering.refilter_pruned`);
+``dense`` = SIFT + ARAP filter (one round) + the sparse-to-dense growth of chapter 4 + the photometric
 refinement in two passes (:class:`RefineConfig`); ``physics`` =
 ``dense`` + correspondences from the simulated pull of chapter 5 (experimental:
 see the README's measurements)."""

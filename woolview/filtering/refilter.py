@@ -1,0 +1,69 @@
+"""A second ARAP filter round over the matches the first one pruned.
+
+The ARAP filter (:mod:`woolview.filtering.arap`) judges a match by its ``k`` nearest
+matches. A flap that slid far, with a handful of matches among the many of the wool
+around it that stayed, breaks the rigidity of every graph edge to that wool, and the
+filter prunes it whole. Filtering the pruned matches again, on their own, keeps those
+that are rigid among themselves; they are taken back. On fleece03/01, where a flap slid
+90-150 px, 29 of the 62 pruned matches come back, among them the flap's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.errors import TooFewMatchesError
+from ..core.progress import CancelArg
+from .arap import arap_filter
+
+__all__ = ["refilter_pruned"]
+
+
+def refilter_pruned(
+    before_xy: np.ndarray,
+    after_xy: np.ndarray,
+    inliers: np.ndarray,
+    *,
+    k: int,
+    tau: float,
+    rounds: int = 1,
+    cancel: CancelArg = None,
+) -> np.ndarray:
+    """``inliers`` with the pruned matches that a filter of the pruned alone keeps.
+
+    Parameters
+    ----------
+    before_xy, after_xy : (N, 2) float
+        The putative matches.
+    inliers : (N,) bool
+        The ARAP filter's verdict on them.
+    k, tau : int, float
+        The ARAP filter's settings, used again on the pruned matches.
+    rounds : int
+        Times the matches still pruned are filtered again (0: ``inliers`` as given).
+        A round that keeps nothing, or leaves fewer than ``k + 1`` distinct pruned
+        positions, ends them.
+    cancel : CancelToken or callable, optional
+
+    Returns
+    -------
+    (N,) bool
+        A superset of ``inliers``.
+    """
+    b = np.asarray(before_xy, np.float64)
+    a = np.asarray(after_xy, np.float64)
+    out = np.asarray(inliers, bool).copy()
+    if out.shape != (len(b),) or a.shape != b.shape:
+        raise ValueError(f"inliers {out.shape} must match the {len(b)} matches")
+    for _ in range(rounds):
+        rest = np.nonzero(~out)[0]
+        if len(rest) < k + 1:
+            break
+        try:
+            again = arap_filter(b[rest], a[rest], k=k, tau=tau, cancel=cancel)
+        except TooFewMatchesError:  # too few distinct positions among the pruned
+            break
+        if not again.converged or not again.inliers.any():
+            break
+        out[rest[again.inliers]] = True
+    return out
