@@ -54,6 +54,13 @@ def _without(features: Features, drop: np.ndarray) -> Features:
                     binary=features.binary)
 
 
+def _far_from(matches, points: np.ndarray, distance: float = 100.0):
+    """The matches whose after position is more than ``distance`` px from every point."""
+    gap = np.hypot(matches.after_xy[:, None, 0] - points[None, :, 0],
+                   matches.after_xy[:, None, 1] - points[None, :, 1]).min(axis=1)
+    return matches.subset(gap > distance)
+
+
 def _pairs_of(matches) -> set[tuple]:
     return {tuple(np.round(np.r_[b, a], 2)) for b, a in zip(matches.before_xy, matches.after_xy)}
 
@@ -95,18 +102,15 @@ def main() -> None:
 
         edge = cv2.morphologyEx(after_mask.astype(np.uint8), cv2.MORPH_GRADIENT,
                                 np.ones((3, 3), np.uint8))
-        ey, ex = np.nonzero(edge)
-        edge_xy = np.c_[ex, ey].astype(np.float64)
-        dist = np.array([np.min(np.hypot(*(edge_xy - p).T)) for p in fa.xy])
-        drop = np.argsort(dist)[: args.drop]
+        to_edge = cv2.distanceTransform(1 - edge, cv2.DIST_L2, 5)
+        xi = np.clip(np.round(fa.xy).astype(int), 0, [to_edge.shape[1] - 1, to_edge.shape[0] - 1])
+        drop = np.argsort(to_edge[xi[:, 1], xi[:, 0]], kind="stable")[: args.drop]
         reduced = _without(fa, drop)
         changed = []
         for matcher, whole in (("exact", exact), ("flann", flann)):
             part = match_features(fb, reduced, matcher=matcher)
-            far = lambda m: m.subset(np.min(np.hypot(  # noqa: E731
-                m.after_xy[:, None, 0] - fa.xy[drop][None, :, 0],
-                m.after_xy[:, None, 1] - fa.xy[drop][None, :, 1]), axis=1) > 100)
-            a, b = _pairs_of(far(whole)), _pairs_of(far(part))
+            a = _pairs_of(_far_from(whole, fa.xy[drop]))
+            b = _pairs_of(_far_from(part, fa.xy[drop]))
             changed.append(len(a ^ b))
         print(f"| {entry.name} | {len(fb)} x {len(fa)} | {t_exact:.3f} | {t_flann:.3f} | "
               f"{missed:.1%} | {len(exact)} / {len(flann)} | {changed[0]} / {changed[1]} |")

@@ -84,8 +84,6 @@ def filter_matches(putative: Matches, config: RegistrationConfig, *,
         putative.before_xy, putative.after_xy, k=fc.k, tau=fc.tau,
         progress=progress, cancel=cancel,
     )
-    if fc.pruned_rounds == 0:
-        return result.inliers
     return refilter_pruned(putative.before_xy, putative.after_xy, result.inliers, k=fc.k,
                            tau=fc.tau, rounds=fc.pruned_rounds, cancel=cancel)
 

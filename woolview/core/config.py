@@ -354,10 +354,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 """Named thesis variants: ``rigid`` = SIFT + RANSAC + affine; ``sparse`` = SIFT +
-ARAP filter + ARAP deformation (chapter 3 with the section 4.6 deformation), the
-filter run once more over the matches it pruned (:func:`woolview.filtering.refilter_pruned`);
-``dense`` = SIFT + ARAP filter (one round) + the sparse-to-dense growth of chapter 4 + the photometric
-refinement in two passes (:class:`RefineConfig`); ``physics`` =
+ARAP filter + ARAP deformation (chapter 3 with the section 4.6 deformation), the filter
+run once more over the matches it pruned (:func:`woolview.filtering.refilter_pruned`);
+``dense`` = SIFT + ARAP filter (one round) + ARAP deformation + the sparse-to-dense
+growth of chapter 4 + the photometric refinement in two passes (:class:`RefineConfig`);
+``physics`` =
 ``dense`` + correspondences from the simulated pull of chapter 5 (experimental:
 see the README's measurements)."""
 
