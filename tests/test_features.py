@@ -173,3 +173,22 @@ def test_matcher_is_a_checked_setting():
     assert preset("sparse", **{"features.matcher": "flann"}).features.matcher == "flann"
     with pytest.raises(ConfigError, match="features.matcher"):
         preset("sparse", **{"features.matcher": "brute"})
+
+
+def test_sparse_registration_does_not_depend_on_the_seed():
+    """With the exact search nothing in ``sparse`` is random: another seed, the same map.
+    With FLANN the seed picks the forest, and so the matches."""
+    from woolview.core.config import preset
+    from woolview.pipeline import register
+    from woolview.synthetic import make_sample_pair
+
+    pair = make_sample_pair(3, size=(600, 300)).image_pair()
+    first = register(pair, preset("sparse"))
+    other = register(pair, preset("sparse", seed=7))
+    assert len(first.putative) > 100
+    assert np.array_equal(first.putative.after_xy, other.putative.after_xy)
+    assert np.array_equal(first.map_x, other.map_x, equal_nan=True)
+    assert np.array_equal(first.removed, other.removed)
+    flann = [register(pair, preset("sparse", seed=s, **{"features.matcher": "flann"}))
+             for s in (0, 7)]
+    assert not np.array_equal(flann[0].putative.after_xy, flann[1].putative.after_xy)
