@@ -28,7 +28,6 @@ import numpy as np
 from _common import dataset_path, machine
 
 from woolview.core.config import preset
-from woolview.core.types import Features
 from woolview.features import detect_pair, match_features
 from woolview.features.match import _knn
 from woolview.io import discover_dataset
@@ -43,15 +42,6 @@ def _timed(fn, runs: int) -> tuple[float, object]:
         out = fn()
         seconds.append(time.perf_counter() - t0)
     return statistics.median(seconds), out
-
-
-def _without(features: Features, drop: np.ndarray) -> Features:
-    keep = np.ones(len(features), bool)
-    keep[drop] = False
-    return Features(xy=features.xy[keep], descriptors=features.descriptors[keep],
-                    size=features.size[keep], angle=features.angle[keep],
-                    response=features.response[keep], method=features.method,
-                    binary=features.binary)
 
 
 def _far_from(matches, points: np.ndarray, distance: float = 100.0):
@@ -105,7 +95,9 @@ def main() -> None:
         to_edge = cv2.distanceTransform(1 - edge, cv2.DIST_L2, 5)
         xi = np.clip(np.round(fa.xy).astype(int), 0, [to_edge.shape[1] - 1, to_edge.shape[0] - 1])
         drop = np.argsort(to_edge[xi[:, 1], xi[:, 0]], kind="stable")[: args.drop]
-        reduced = _without(fa, drop)
+        keep = np.ones(len(fa), bool)
+        keep[drop] = False
+        reduced = fa.subset(keep)
         changed = []
         for matcher, whole in (("exact", exact), ("flann", flann)):
             part = match_features(fb, reduced, matcher=matcher)

@@ -192,3 +192,13 @@ def test_sparse_registration_does_not_depend_on_the_seed():
     flann = [register(pair, preset("sparse", seed=s, **{"features.matcher": "flann"}))
              for s in (0, 7)]
     assert not np.array_equal(flann[0].putative.after_xy, flann[1].putative.after_xy)
+
+
+def test_features_subset_keeps_rows_together():
+    rng = np.random.default_rng(8)
+    f = _random_features(rng, 50)
+    keep = rng.random(50) < 0.5
+    s = f.subset(keep)
+    assert len(s) == keep.sum() and s.method == f.method and s.binary == f.binary
+    assert np.array_equal(s.xy, f.xy[keep]) and np.array_equal(s.descriptors, f.descriptors[keep])
+    assert np.array_equal(s.response, f.response[keep])

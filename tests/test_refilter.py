@@ -45,7 +45,7 @@ def test_too_few_pruned_matches_leave_the_inliers_as_they_are():
     inliers = np.ones(len(b), bool)
     inliers[:5] = False
     assert np.array_equal(refilter_pruned(b, a, inliers, k=8, tau=0.5), inliers)
-    with pytest.raises(ValueError, match="must match"):
+    with pytest.raises(ValueError, match="the same matches"):
         refilter_pruned(b, a, inliers[:-1], k=8, tau=0.5)
 
 

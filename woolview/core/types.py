@@ -54,6 +54,11 @@ class Features:
     def __len__(self) -> int:
         return len(self.xy)
 
+    def subset(self, index: np.ndarray) -> "Features":
+        """Keypoints selected by a boolean mask or an index array."""
+        return Features(self.xy[index], self.descriptors[index], self.size[index],
+                        self.angle[index], self.response[index], self.method, self.binary)
+
 
 @dataclass
 class Matches:

@@ -54,7 +54,8 @@ def refilter_pruned(
     a = np.asarray(after_xy, np.float64)
     out = np.asarray(inliers, bool).copy()
     if out.shape != (len(b),) or a.shape != b.shape:
-        raise ValueError(f"inliers {out.shape} must match the {len(b)} matches")
+        raise ValueError(f"before_xy {b.shape}, after_xy {a.shape} and inliers {out.shape} "
+                         "must describe the same matches")
     for _ in range(rounds):
         rest = np.nonzero(~out)[0]
         if len(rest) < k + 1:
