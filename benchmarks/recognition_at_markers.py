@@ -1,0 +1,130 @@
+"""Whether the dense descriptors can still recognise the wool at the markers a method misses.
+
+    python benchmarks/recognition_at_markers.py EVAL_OUT [DATASET] [--method dense]
+                                                [--as-found] [--bin-size 8]
+
+Reads the ``markers.csv`` of a ``woolview eval`` output folder (by default the one in
+``unmarked/``: the marker truth moved onto the unmarked photos that the registration
+sees; ``--as-found`` for the markers as found) and, for every moved marker of
+``--method``, compares the dense stage's descriptor of the before marker
+(:func:`woolview.dense.describe`, the cells the growth uses) with the after photo:
+
+- at the true after position (the best of the positions within 4 px, for the truth's
+  own error of a pixel or two);
+- at every position of a 32 px window around it (2 px apart): whether the best of the
+  window lies within 4 px of the truth, as a search centred on the truth would need;
+- turned by -90 to 90 degrees (10 degree steps) at the true position: the best turn;
+- at a random after position of the fleece, for the distance of unrelated wool.
+
+Printed per band of the method's error at the marker: the medians of those distances,
+the share whose window best is the truth, and the median best turn. Where a method's
+error is large and the true position is no better than its window, a wider or better
+centred search cannot help: the wool no longer looks as it did.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+from _common import dataset_path, machine
+
+from woolview.dense.candidates import window_distances, window_offsets
+from woolview.dense.descriptors import describe, describe_turned, descriptor_field
+from woolview.io.dataset import discover_dataset
+from woolview.segment import segment_fleece
+
+NEAR_PX = 4
+WINDOW_PX = 32
+TURNS_DEG = np.arange(-90, 91, 10)
+BANDS = ((0.0, 5.0), (5.0, 15.0), (15.0, np.inf))
+
+
+def _distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``||a - b||`` of unit descriptors along the last axis (0 vectors give 2)."""
+    return np.sqrt(np.maximum(2.0 - 2.0 * np.einsum("...d,...d->...", a, b), 0.0))
+
+
+def pair_rows(pair, markers: list[dict], bin_size: int, rng: np.random.Generator) -> np.ndarray:
+    """(N, 6): method error, distance at the truth, best of the window, whether that best
+    is the truth, best turned distance at the truth, its turn (deg), random distance."""
+    fb = descriptor_field(pair.before, bin_size)
+    fa = descriptor_field(pair.after, bin_size)
+    bxy = np.array([[float(m["before_x"]), float(m["before_y"])] for m in markers])
+    axy = np.array([[float(m["after_x"]), float(m["after_y"])] for m in markers])
+    err = np.array([float(m["error_px"]) for m in markers])
+    b_int = np.round(bxy).astype(np.int64)
+    a_int = np.round(axy).astype(np.int64)
+    desc = describe(fb, b_int)
+    allowed = np.ones(pair.shape, bool)
+
+    near = window_offsets(NEAR_PX, 2)
+    at_truth = window_distances(fa, desc, a_int, near, allowed).min(1)
+    window = window_offsets(WINDOW_PX, 2)
+    d = window_distances(fa, desc, a_int, window, allowed)
+    best = d.min(1)
+    best_is_truth = np.hypot(*window[np.argmin(d, 1)].T) <= NEAR_PX
+
+    after_desc = np.stack([describe(fa, a_int + o) for o in near], 1)
+    turned = np.full(len(markers), np.inf)
+    turn = np.zeros(len(markers))
+    for deg in TURNS_DEG:
+        th = np.full(len(markers), np.radians(deg))
+        db = describe_turned(fb, bxy, th) if deg else desc
+        dist = _distance(after_desc, db[:, None, :]).min(1)
+        better = dist < turned
+        turned[better], turn[better] = dist[better], deg
+
+    fleece = np.argwhere(segment_fleece(pair.after))[:, ::-1]
+    random = _distance(describe(fa, fleece[rng.integers(0, len(fleece), len(markers))]), desc)
+    return np.column_stack([err, at_truth, best, best_is_truth, turned, turn, random])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("eval_out", type=Path, help="a `woolview eval` output folder")
+    ap.add_argument("dataset", nargs="?")
+    ap.add_argument("--method", default="dense")
+    ap.add_argument("--as-found", action="store_true",
+                    help="the markers as found instead of the truth on the unmarked photos")
+    ap.add_argument("--bin-size", type=int, default=8, help="SIFT cell width (dense.bin_size)")
+    args = ap.parse_args()
+    table = args.eval_out / ("markers.csv" if args.as_found else "unmarked/markers.csv")
+    if not table.is_file():
+        raise SystemExit(f"no {table}; run woolview eval first")
+    by_pair: dict[str, list[dict]] = defaultdict(list)
+    with open(table, newline="") as f:
+        for row in csv.DictReader(f):
+            if row["method"] == args.method and row["moved"] == "True" and row["error_px"]:
+                by_pair[row["pair"]].append(row)
+    if not by_pair:
+        raise SystemExit(f"no moved markers of method {args.method!r} in {table}")
+    pairs = {dp.name: dp for dp in discover_dataset(dataset_path(args.dataset))}
+    print(f"machine: {machine()}; {table}, method {args.method}, {len(by_pair)} pairs")
+    rng = np.random.default_rng(0)
+    rows = []
+    for name in sorted(by_pair):
+        if name not in pairs:
+            raise SystemExit(f"pair {name} of {table} is not in the dataset")
+        rows.append(pair_rows(pairs[name].load(), by_pair[name], args.bin_size, rng))
+        print(f"  {name}: {len(rows[-1])} moved markers", flush=True)
+    err, at_truth, best, is_truth, turned, turn, random = np.concatenate(rows).T
+    print(f"\n| {args.method} error at the marker | n | descriptor distance at the truth "
+          f"| best of a {WINDOW_PX} px window around it | window best is the truth "
+          "| best turned at the truth (turn) | unrelated wool |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for lo, hi in BANDS:
+        k = (err >= lo) & (err < hi)
+        if not k.any():
+            continue
+        band = f"{lo:g}-{hi:g} px" if np.isfinite(hi) else f">= {lo:g} px"
+        print(f"| {band} | {k.sum()} | {np.median(at_truth[k]):.3f} | {np.median(best[k]):.3f} "
+              f"| {100 * is_truth[k].mean():.0f} % | {np.median(turned[k]):.3f} "
+              f"({np.median(np.abs(turn[k])):.0f} deg) | {np.median(random[k]):.3f} |")
+
+
+if __name__ == "__main__":
+    main()
