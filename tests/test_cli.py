@@ -47,6 +47,22 @@ def test_register_stage_overrides(tmp_path):
         "ransac", "tps", "akaze")
 
 
+def test_register_config_file_over_the_preset(tmp_path):
+    cfg_file = tmp_path / "c.json"
+    cfg_file.write_text(json.dumps({"deform": {"method": "tps"}}))
+    out = tmp_path / "o"
+    res = runner.invoke(app, ["register", str(SAMPLE / "before.png"), str(SAMPLE / "after.png"),
+                              "-o", str(out), "-q", "--preset", "rigid", "--config", str(cfg_file)])
+    assert res.exit_code == 0, res.output
+    cfg = json.loads((out / "report.json").read_text())["config"]
+    assert (cfg["preset"], cfg["filter"]["method"], cfg["deform"]["method"]) == (
+        "rigid", "ransac", "tps")
+    cfg_file.write_text(json.dumps({"preset": "sparse"}))
+    assert "not 'rigid'" in _one_line_error(runner.invoke(
+        app, ["register", str(SAMPLE / "before.png"), str(SAMPLE / "after.png"), "-o",
+              str(tmp_path / "o2"), "--preset", "rigid", "--config", str(cfg_file)]))
+
+
 def _one_line_error(res):
     assert res.exit_code == 2, res.output
     text = res.output.strip()

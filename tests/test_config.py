@@ -99,3 +99,37 @@ def test_load_config_errors(tmp_path):
 
 def test_default_config_is_sparse():
     assert RegistrationConfig().deform.method == "arap"
+
+
+def test_a_partial_file_applies_over_its_preset(tmp_path):
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps({"dense": {"threshold": 0.6}, "seed": 4}))
+    cfg = load_config(p, "dense")
+    assert cfg == preset("dense").with_overrides({"dense.threshold": 0.6, "seed": 4})
+    assert cfg.preset == "dense" and cfg.densify and cfg.flow.passes == 2
+    # without a preset named anywhere: the sparse preset, not the bare defaults
+    assert load_config(p) == preset("sparse").with_overrides({"dense.threshold": 0.6, "seed": 4})
+    assert load_config(p).filter.pruned_rounds == PRESETS["sparse"]["filter.pruned_rounds"]
+    p.write_text(json.dumps({"preset": "rigid", "deform": {"method": "tps"}}))
+    assert load_config(p) == preset("rigid").with_overrides({"deform.method": "tps"})
+    assert load_config(p, "rigid").filter.method == "ransac"
+
+
+def test_a_file_for_another_preset_is_refused(tmp_path):
+    p = tmp_path / "c.json"
+    p.write_text(preset("sparse").to_json())
+    with pytest.raises(ConfigError, match="for preset 'sparse', not 'dense'"):
+        load_config(p, "dense")
+    assert load_config(p, "sparse") == preset("sparse")
+
+
+def test_a_partial_file_keeps_the_checks(tmp_path):
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps({"dense": {"threshold": 2.0}}))
+    with pytest.raises(ConfigError, match="dense.threshold"):
+        load_config(p, "dense")
+    p.write_text(json.dumps({"dense": {"wobble": 1}}))
+    with pytest.raises(ConfigError, match="wobble"):
+        load_config(p, "dense")
+    p.write_text(json.dumps({"preset": "custom", "seed": 1}))  # not a preset: must be whole
+    assert load_config(p).preset == "custom"

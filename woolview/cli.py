@@ -173,11 +173,14 @@ def _guarded(command: Callable[..., None]) -> Callable[..., None]:
     return run
 
 
-def _build_config(preset_name: str, detector: Optional[str], filter_: Optional[str],
+def _build_config(preset_name: Optional[str], detector: Optional[str], filter_: Optional[str],
                   deform: Optional[str], config_file: Optional[Path], seed: Optional[int]):
     from .core.config import load_config, preset
 
-    cfg = load_config(config_file) if config_file else preset(preset_name)
+    if config_file:
+        cfg = load_config(config_file, preset_name)
+    else:
+        cfg = preset(preset_name or "sparse")
     overrides = {}
     if detector:
         overrides["features.detector"] = detector.lower()
@@ -214,7 +217,9 @@ def register(
     before: Path = typer.Argument(..., help="photo before skirting (PNG/JPEG/TIFF)"),
     after: Path = typer.Argument(..., help="photo after skirting"),
     out: Path = typer.Option(..., "-o", "--out", help="output folder"),
-    preset_name: str = typer.Option("sparse", "--preset", help="rigid | sparse | dense"),
+    preset_name: Optional[str] = typer.Option(
+        None, "--preset", help="rigid | sparse | dense (default: sparse, or the --config "
+        "file's preset)"),
     detector: Optional[str] = typer.Option(None, help="sift | kaze | akaze | orb | brisk"),
     filter_: Optional[str] = typer.Option(None, "--filter", help="arap | ransac | none"),
     deform: Optional[str] = typer.Option(
@@ -709,7 +714,9 @@ def batch(
         ..., help="dataset folder (fleeceNN/SS_00.png ...) or a CSV of before,after[,name] "
         "photo paths"),
     out: Path = typer.Option(..., "-o", "--out", help="output folder (a folder per pair)"),
-    preset_name: str = typer.Option("sparse", "--preset", help="rigid | sparse | dense"),
+    preset_name: Optional[str] = typer.Option(
+        None, "--preset", help="rigid | sparse | dense (default: sparse, or the --config "
+        "file's preset)"),
     config_file: Optional[Path] = typer.Option(None, "--config", help="configuration JSON"),
     workers: Optional[int] = typer.Option(
         None, "--workers", help="local Dask worker processes (0: this process, one pair at "

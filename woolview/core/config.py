@@ -328,6 +328,10 @@ class RegistrationConfig(_Stage):
         return self.model_dump_json(indent=2)
 
 
+_SECTIONS = frozenset(name for name, f in RegistrationConfig.model_fields.items()
+                      if isinstance(f.default, _Stage))
+"""The stage sections of a configuration (``segment``, ``features``, ...)."""
+
 PRESETS: dict[str, dict[str, Any]] = {
     "rigid": {
         "filter.method": "ransac",
@@ -409,8 +413,21 @@ def as_config(config: RegistrationConfig | str | None, default: str = "sparse"
     return config
 
 
-def load_config(path: str | Path) -> RegistrationConfig:
-    """Read a configuration JSON file (as written by :meth:`RegistrationConfig.to_json`)."""
+def load_config(path: str | Path, preset_name: str | None = None) -> RegistrationConfig:
+    """Read a configuration JSON file.
+
+    The file may hold a whole configuration (as :meth:`RegistrationConfig.to_json`
+    writes it) or only some of it, e.g. ``{"dense": {"model_path": "m.npz"}}``: what it
+    leaves out comes from its preset, the file's ``"preset"`` or else ``preset_name``
+    (``"sparse"`` when neither is given). A file whose ``"preset"`` is not a known preset
+    must then be whole.
+
+    Raises
+    ------
+    ConfigError
+        The file is missing, unreadable or not a valid configuration, or it names another
+        preset than ``preset_name``.
+    """
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"configuration file {path} is a folder; give a .json file")
@@ -432,4 +449,22 @@ def load_config(path: str | Path) -> RegistrationConfig:
                           f"{exc.strerror or exc}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"configuration file {path} must hold a JSON object")
-    return _validate(data)
+    named = data.get("preset")
+    if named is not None and preset_name is not None and named != preset_name:
+        raise ConfigError(f"configuration file {path} is for preset {named!r}, not "
+                          f"{preset_name!r}; leave out --preset or the file's \"preset\"")
+    name = named if named is not None else (preset_name or "sparse")
+    if name not in PRESETS:
+        return _validate(data)
+    return _validate(_merged(preset(name).model_dump(), data))
+
+
+def _merged(base: dict, update: dict) -> dict:
+    """``base`` with ``update``'s values, section by section (a copy)."""
+    out = dict(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict) and key in _SECTIONS:
+            out[key] = {**base[key], **value}
+        else:
+            out[key] = value
+    return out
