@@ -13,13 +13,17 @@ sees; ``--as-found`` for the markers as found) and, for every moved marker of
   own error of a pixel or two);
 - at every position of a 32 px window around it (2 px apart): whether the best of the
   window lies within 4 px of the truth, as a search centred on the truth would need;
+- at the method's own prediction (again the best within 4 px): whether the place the map
+  gives looks more like the before wool than the true place does;
 - turned by -90 to 90 degrees (10 degree steps) at the true position: the best turn;
 - at a random after position of the fleece, for the distance of unrelated wool.
 
 Printed per band of the method's error at the marker: the medians of those distances,
-the share whose window best is the truth, and the median best turn. Where a method's
-error is large and the true position is no better than its window, a wider or better
-centred search cannot help: the wool no longer looks as it did.
+the share whose window best is the truth, the share where the prediction looks more
+alike than the truth, and the median best turn. Where a method's error is large and the
+true position is no better than its window, a wider or better centred search cannot
+help: the wool no longer looks as it did. Where the prediction looks more alike than the
+truth, the photos side with the map against the marker.
 """
 
 from __future__ import annotations
@@ -49,12 +53,14 @@ def _distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def pair_rows(pair, markers: list[dict], bin_size: int, rng: np.random.Generator) -> np.ndarray:
-    """(N, 6): method error, distance at the truth, best of the window, whether that best
-    is the truth, best turned distance at the truth, its turn (deg), random distance."""
+    """(N, 8): method error, distance at the truth, best of the window, whether that best
+    is the truth, best turned distance at the truth, its turn (deg), random distance,
+    distance at the method's prediction."""
     fb = descriptor_field(pair.before, bin_size)
     fa = descriptor_field(pair.after, bin_size)
     bxy = np.array([[float(m["before_x"]), float(m["before_y"])] for m in markers])
     axy = np.array([[float(m["after_x"]), float(m["after_y"])] for m in markers])
+    pxy = np.array([[float(m["predicted_x"]), float(m["predicted_y"])] for m in markers])
     err = np.array([float(m["error_px"]) for m in markers])
     b_int = np.round(bxy).astype(np.int64)
     a_int = np.round(axy).astype(np.int64)
@@ -63,6 +69,8 @@ def pair_rows(pair, markers: list[dict], bin_size: int, rng: np.random.Generator
 
     near = window_offsets(NEAR_PX, 2)
     at_truth = window_distances(fa, desc, a_int, near, allowed).min(1)
+    at_prediction = window_distances(fa, desc, np.round(pxy).astype(np.int64), near,
+                                     allowed).min(1)
     window = window_offsets(WINDOW_PX, 2)
     d = window_distances(fa, desc, a_int, window, allowed)
     best = d.min(1)
@@ -80,7 +88,8 @@ def pair_rows(pair, markers: list[dict], bin_size: int, rng: np.random.Generator
 
     fleece = np.argwhere(segment_fleece(pair.after))[:, ::-1]
     random = _distance(describe(fa, fleece[rng.integers(0, len(fleece), len(markers))]), desc)
-    return np.column_stack([err, at_truth, best, best_is_truth, turned, turn, random])
+    return np.column_stack([err, at_truth, best, best_is_truth, turned, turn, random,
+                            at_prediction])
 
 
 def main() -> None:
@@ -98,7 +107,8 @@ def main() -> None:
     by_pair: dict[str, list[dict]] = defaultdict(list)
     with open(table, newline="") as f:
         for row in csv.DictReader(f):
-            if row["method"] == args.method and row["moved"] == "True" and row["error_px"]:
+            if (row["method"] == args.method and row["moved"] == "True" and row["error_px"]
+                    and row["predicted_x"]):
                 by_pair[row["pair"]].append(row)
     if not by_pair:
         raise SystemExit(f"no moved markers of method {args.method!r} in {table}")
@@ -111,11 +121,12 @@ def main() -> None:
             raise SystemExit(f"pair {name} of {table} is not in the dataset")
         rows.append(pair_rows(pairs[name].load(), by_pair[name], args.bin_size, rng))
         print(f"  {name}: {len(rows[-1])} moved markers", flush=True)
-    err, at_truth, best, is_truth, turned, turn, random = np.concatenate(rows).T
+    err, at_truth, best, is_truth, turned, turn, random, at_pred = np.concatenate(rows).T
     print(f"\n| {args.method} error at the marker | n | descriptor distance at the truth "
           f"| best of a {WINDOW_PX} px window around it | window best is the truth "
-          "| best turned at the truth (turn) | unrelated wool |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+          "| best turned at the truth (turn) | unrelated wool | at the prediction "
+          "| prediction more alike than the truth |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for lo, hi in BANDS:
         k = (err >= lo) & (err < hi)
         if not k.any():
@@ -123,7 +134,8 @@ def main() -> None:
         band = f"{lo:g}-{hi:g} px" if np.isfinite(hi) else f">= {lo:g} px"
         print(f"| {band} | {k.sum()} | {np.median(at_truth[k]):.3f} | {np.median(best[k]):.3f} "
               f"| {100 * is_truth[k].mean():.0f} % | {np.median(turned[k]):.3f} "
-              f"({np.median(np.abs(turn[k])):.0f} deg) | {np.median(random[k]):.3f} |")
+              f"({np.median(np.abs(turn[k])):.0f} deg) | {np.median(random[k]):.3f} "
+              f"| {np.median(at_pred[k]):.3f} | {100 * (at_pred[k] < at_truth[k]).mean():.0f} % |")
 
 
 if __name__ == "__main__":
