@@ -16,7 +16,12 @@ sees; ``--as-found`` for the markers as found) and, for every moved marker of
 - at the method's own prediction (again the best within 4 px): whether the place the map
   gives looks more like the before wool than the true place does;
 - turned by -90 to 90 degrees (10 degree steps) at the true position: the best turn;
-- at a random after position of the fleece, for the distance of unrelated wool.
+- at a random after position of the fleece, for the distance of unrelated wool;
+- with the `sparse` preset's SIFT keypoints, which turn and scale with the wool: each
+  before keypoint within 25 px of the marker is matched to the nearest after keypoint
+  (by descriptor) within 60 px of where the method's map puts it (guided matching), and
+  the match with the best ratio to the second nearest places the marker; whether that
+  lands within 8 px of the truth.
 
 Printed per band of the method's error at the marker: the medians of those distances,
 the share whose window best is the truth, the share where the prediction looks more
@@ -35,16 +40,24 @@ from pathlib import Path
 
 import numpy as np
 from _common import dataset_path, machine
+from scipy.spatial import cKDTree
+
+from woolview.core.config import preset
 
 from woolview.dense.candidates import window_distances, window_offsets
 from woolview.dense.descriptors import describe, describe_turned, descriptor_field
+from woolview.features import detect_pair
+from woolview.pipeline import detection_scale
 from woolview.io.dataset import discover_dataset
-from woolview.segment import segment_fleece
+from woolview.segment import fleece_masks, segment_fleece
 
 NEAR_PX = 4
 WINDOW_PX = 32
 TURNS_DEG = np.arange(-90, 91, 10)
 BANDS = ((0.0, 5.0), (5.0, 15.0), (15.0, np.inf))
+KEYPOINT_PX = 25
+GUIDED_PX = 60
+PLACED_PX = 8
 
 
 def _distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -52,10 +65,38 @@ def _distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(2.0 - 2.0 * np.einsum("...d,...d->...", a, b), 0.0))
 
 
+def guided_sift(pair, bxy: np.ndarray, pxy: np.ndarray, axy: np.ndarray) -> np.ndarray:
+    """(N,) bool: the best-ratio guided SIFT match near each before marker ``bxy`` places
+    it within :data:`PLACED_PX` of its truth ``axy`` (``pxy``: the method's prediction)."""
+    cfg = preset("sparse")
+    bm, am = fleece_masks(pair, cfg.segment)
+    fb, fa = detect_pair(pair.before, pair.after, bm, am,
+                         scale=detection_scale(pair.shape, cfg.features.detect_size))
+    db = fb.descriptors / np.linalg.norm(fb.descriptors, axis=1, keepdims=True)
+    da = fa.descriptors / np.linalg.norm(fa.descriptors, axis=1, keepdims=True)
+    tree_b, tree_a = cKDTree(fb.xy), cKDTree(fa.xy)
+    placed = np.zeros(len(bxy), bool)
+    for m, near in enumerate(tree_b.query_ball_point(bxy, KEYPOINT_PX)):
+        best = (np.inf, False)
+        for i in near:
+            offset = fb.xy[i] - bxy[m]
+            cand = tree_a.query_ball_point(pxy[m] + offset, GUIDED_PX)
+            if len(cand) < 2:
+                continue
+            d = np.linalg.norm(da[cand] - db[i], axis=1)
+            first, second = np.argsort(d)[:2]
+            ratio = d[first] / max(d[second], 1e-12)
+            if ratio < best[0]:
+                hit = np.linalg.norm(fa.xy[cand[first]] - offset - axy[m]) < PLACED_PX
+                best = (ratio, bool(hit))
+        placed[m] = best[1]
+    return placed
+
+
 def pair_rows(pair, markers: list[dict], bin_size: int, rng: np.random.Generator) -> np.ndarray:
     """(N, 8): method error, distance at the truth, best of the window, whether that best
     is the truth, best turned distance at the truth, its turn (deg), random distance,
-    distance at the method's prediction."""
+    distance at the method's prediction, whether guided SIFT places the marker."""
     fb = descriptor_field(pair.before, bin_size)
     fa = descriptor_field(pair.after, bin_size)
     bxy = np.array([[float(m["before_x"]), float(m["before_y"])] for m in markers])
@@ -89,7 +130,7 @@ def pair_rows(pair, markers: list[dict], bin_size: int, rng: np.random.Generator
     fleece = np.argwhere(segment_fleece(pair.after))[:, ::-1]
     random = _distance(describe(fa, fleece[rng.integers(0, len(fleece), len(markers))]), desc)
     return np.column_stack([err, at_truth, best, best_is_truth, turned, turn, random,
-                            at_prediction])
+                            at_prediction, guided_sift(pair, bxy, pxy, axy)])
 
 
 def main() -> None:
@@ -121,12 +162,13 @@ def main() -> None:
             raise SystemExit(f"pair {name} of {table} is not in the dataset")
         rows.append(pair_rows(pairs[name].load(), by_pair[name], args.bin_size, rng))
         print(f"  {name}: {len(rows[-1])} moved markers", flush=True)
-    err, at_truth, best, is_truth, turned, turn, random, at_pred = np.concatenate(rows).T
+    err, at_truth, best, is_truth, turned, turn, random, at_pred, guided = np.concatenate(rows).T
     print(f"\n| {args.method} error at the marker | n | descriptor distance at the truth "
           f"| best of a {WINDOW_PX} px window around it | window best is the truth "
           "| best turned at the truth (turn) | unrelated wool | at the prediction "
-          "| prediction more alike than the truth |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+          "| prediction more alike than the truth "
+          f"| guided SIFT within {PLACED_PX} px of the truth |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for lo, hi in BANDS:
         k = (err >= lo) & (err < hi)
         if not k.any():
@@ -135,7 +177,8 @@ def main() -> None:
         print(f"| {band} | {k.sum()} | {np.median(at_truth[k]):.3f} | {np.median(best[k]):.3f} "
               f"| {100 * is_truth[k].mean():.0f} % | {np.median(turned[k]):.3f} "
               f"({np.median(np.abs(turn[k])):.0f} deg) | {np.median(random[k]):.3f} "
-              f"| {np.median(at_pred[k]):.3f} | {100 * (at_pred[k] < at_truth[k]).mean():.0f} % |")
+              f"| {np.median(at_pred[k]):.3f} | {100 * (at_pred[k] < at_truth[k]).mean():.0f} % "
+              f"| {100 * guided[k].mean():.0f} % |")
 
 
 if __name__ == "__main__":
