@@ -131,5 +131,8 @@ def test_a_partial_file_keeps_the_checks(tmp_path):
     p.write_text(json.dumps({"dense": {"wobble": 1}}))
     with pytest.raises(ConfigError, match="wobble"):
         load_config(p, "dense")
-    p.write_text(json.dumps({"preset": "custom", "seed": 1}))  # not a preset: must be whole
+    p.write_text(json.dumps({"preset": "custom", "seed": 1}))  # no known preset: the field defaults
     assert load_config(p).preset == "custom"
+    p.write_text(json.dumps({"preset": ["dense"]}))
+    with pytest.raises(ConfigError, match="preset"):
+        load_config(p)

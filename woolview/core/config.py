@@ -419,8 +419,8 @@ def load_config(path: str | Path, preset_name: str | None = None) -> Registratio
     The file may hold a whole configuration (as :meth:`RegistrationConfig.to_json`
     writes it) or only some of it, e.g. ``{"dense": {"model_path": "m.npz"}}``: what it
     leaves out comes from its preset, the file's ``"preset"`` or else ``preset_name``
-    (``"sparse"`` when neither is given). A file whose ``"preset"`` is not a known preset
-    must then be whole.
+    (``"sparse"`` when neither is given). A file whose ``"preset"`` names no known preset
+    is read as it is, the field defaults filling what it leaves out.
 
     Raises
     ------
@@ -452,9 +452,9 @@ def load_config(path: str | Path, preset_name: str | None = None) -> Registratio
     named = data.get("preset")
     if named is not None and preset_name is not None and named != preset_name:
         raise ConfigError(f"configuration file {path} is for preset {named!r}, not "
-                          f"{preset_name!r}; leave out --preset or the file's \"preset\"")
+                          f"{preset_name!r}")
     name = named if named is not None else (preset_name or "sparse")
-    if name not in PRESETS:
+    if not isinstance(name, str) or name not in PRESETS:
         return _validate(data)
     return _validate(_merged(preset(name).model_dump(), data))
 
@@ -463,7 +463,7 @@ def _merged(base: dict, update: dict) -> dict:
     """``base`` with ``update``'s values, section by section (a copy)."""
     out = dict(base)
     for key, value in update.items():
-        if isinstance(value, dict) and isinstance(base.get(key), dict) and key in _SECTIONS:
+        if key in _SECTIONS and isinstance(value, dict):
             out[key] = {**base[key], **value}
         else:
             out[key] = value
