@@ -49,7 +49,7 @@ from woolview.dense.descriptors import describe, describe_turned, descriptor_fie
 from woolview.features import detect_pair
 from woolview.pipeline import detection_scale
 from woolview.io.dataset import discover_dataset
-from woolview.segment import fleece_masks, segment_fleece
+from woolview.segment import fleece_masks
 
 NEAR_PX = 4
 WINDOW_PX = 32
@@ -65,11 +65,12 @@ def _distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(2.0 - 2.0 * np.einsum("...d,...d->...", a, b), 0.0))
 
 
-def guided_sift(pair, bxy: np.ndarray, pxy: np.ndarray, axy: np.ndarray) -> np.ndarray:
+def guided_sift(pair, masks: tuple[np.ndarray, np.ndarray], bxy: np.ndarray,
+                pxy: np.ndarray, axy: np.ndarray) -> np.ndarray:
     """(N,) bool: the best-ratio guided SIFT match near each before marker ``bxy`` places
     it within :data:`PLACED_PX` of its truth ``axy`` (``pxy``: the method's prediction)."""
     cfg = preset("sparse")
-    bm, am = fleece_masks(pair, cfg.segment)
+    bm, am = masks
     fb, fa = detect_pair(pair.before, pair.after, bm, am,
                          scale=detection_scale(pair.shape, cfg.features.detect_size))
     db = fb.descriptors / np.linalg.norm(fb.descriptors, axis=1, keepdims=True)
@@ -94,11 +95,12 @@ def guided_sift(pair, bxy: np.ndarray, pxy: np.ndarray, axy: np.ndarray) -> np.n
 
 
 def pair_rows(pair, markers: list[dict], bin_size: int, rng: np.random.Generator) -> np.ndarray:
-    """(N, 8): method error, distance at the truth, best of the window, whether that best
+    """(N, 9): method error, distance at the truth, best of the window, whether that best
     is the truth, best turned distance at the truth, its turn (deg), random distance,
     distance at the method's prediction, whether guided SIFT places the marker."""
     fb = descriptor_field(pair.before, bin_size)
     fa = descriptor_field(pair.after, bin_size)
+    masks = fleece_masks(pair, preset("sparse").segment)
     bxy = np.array([[float(m["before_x"]), float(m["before_y"])] for m in markers])
     axy = np.array([[float(m["after_x"]), float(m["after_y"])] for m in markers])
     pxy = np.array([[float(m["predicted_x"]), float(m["predicted_y"])] for m in markers])
@@ -127,10 +129,10 @@ def pair_rows(pair, markers: list[dict], bin_size: int, rng: np.random.Generator
         better = dist < turned
         turned[better], turn[better] = dist[better], deg
 
-    fleece = np.argwhere(segment_fleece(pair.after))[:, ::-1]
+    fleece = np.argwhere(masks[1])[:, ::-1]
     random = _distance(describe(fa, fleece[rng.integers(0, len(fleece), len(markers))]), desc)
     return np.column_stack([err, at_truth, best, best_is_truth, turned, turn, random,
-                            at_prediction, guided_sift(pair, bxy, pxy, axy)])
+                            at_prediction, guided_sift(pair, masks, bxy, pxy, axy)])
 
 
 def main() -> None:
