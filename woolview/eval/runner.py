@@ -22,6 +22,7 @@ from ..markers.match import MarkerCorrespondences
 from ..markers.truth import load_marker_truths
 from ..segment import edge_distance
 from ..refine.confidence import LOW_CONFIDENCE
+from . import bootstrap
 from .markers_error import (
     EDGE_BAND_PX,
     FAR_MOVED_PX,
@@ -32,6 +33,7 @@ from .markers_error import (
     summarise,
 )
 from .methods import MaskCache, run_method, validate_spec
+from .metrics import error_stats
 
 
 @dataclass
@@ -460,7 +462,8 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
             f"{s['edge_p90_px']:.1f} | {s['edge_moved_n']} | {s['edge_moved_mean_px']:.1f} | "
             f"{s['edge_moved_median_px']:.1f} | {s['edge_moved_p90_px']:.1f} | "
             f"{far['median']:.1f} | {far['p90']:.1f} |")
-    lines += ["", *confidence_markdown(evaluation), *per_pair_markdown(evaluation)]
+    lines += ["", *confidence_markdown(evaluation), *per_pair_markdown(evaluation),
+              *intervals_markdown(evaluation)]
     failures = [r for r in evaluation.runs if not r.ok]
     if failures:
         lines += ["", "Failures:", ""]
@@ -526,6 +529,64 @@ def per_pair_markdown(evaluation: Evaluation) -> list[str]:
     lines += ["", f"(!): more than {WORSE_PX:.0f} px above {ref} on this pair's moved markers "
               f"(> {MOVED_PX:.0f} px). Pairs with no moved marker show nan."]
     return lines
+
+
+def _moved_errors(evaluation: Evaluation, method: str) -> dict[str, np.ndarray]:
+    """Per scored pair of ``method``, the errors of its moved markers."""
+    return {r.pair: r.markers.error[r.markers.moved] for r in evaluation.by_method(method)
+            if r.ok and r.markers is not None}
+
+
+def intervals_markdown(evaluation: Evaluation) -> list[str]:
+    """How sure the pooled moved median and p90 are (:mod:`woolview.eval.bootstrap`):
+    per method, and each method's change against the first, the pairs drawn again."""
+    methods = evaluation.methods
+    per_method = {m: _moved_errors(evaluation, m) for m in methods}
+    if max((len(v) for v in per_method.values()), default=0) < 2:
+        return []
+    ref = methods[0]
+    level = f"{100 * bootstrap.LEVEL:.0f} %"
+    lines = ["", f"### How sure the pooled figures are ({level} intervals, pairs drawn again)", "",
+             "| method | pairs | moved median px | moved p90 px "
+             f"| moved median change against {ref} px | moved p90 change against {ref} px |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for m in methods:
+        errs = per_method[m]
+        if not errs:
+            continue
+        cells = []
+        for q in (50.0, 90.0):
+            figure = error_stats(np.concatenate(list(errs.values())))["median" if q == 50 else "p90"]
+            cells.append(f"{_px(figure)} {_span(bootstrap.pair_bootstrap(list(errs.values()), q))}")
+        common = [p for p in errs if p in per_method[ref]]
+        for q in (50.0, 90.0):
+            if m == ref or len(common) < 2:
+                cells.append("-")
+                continue
+            key = "median" if q == 50 else "p90"
+            change = (error_stats(np.concatenate([errs[p] for p in common]))[key]
+                      - error_stats(np.concatenate([per_method[ref][p] for p in common]))[key])
+            span = bootstrap.paired_difference([errs[p] for p in common],
+                                               [per_method[ref][p] for p in common], q)
+            cells.append(f"{change:+.1f} {_span(span, signed=True)}")
+        lines.append(f"| {m} | {len(errs)} | " + " | ".join(cells) + " |")
+    lines += ["", f"The pairs are drawn with replacement {bootstrap.DRAWS} times (seed 0), "
+              f"each draw pooling the moved markers of as many pairs as there are; {level} of "
+              "the draws' figures lie in the brackets. Whole pairs are drawn because the "
+              "markers of a pair share its pins, photos and pull. A change is computed on the "
+              f"pairs both methods scored, the same pairs drawn for both; one whose bracket "
+              "holds 0 is within what another choice of pairs would give. The brackets leave "
+              "out the methods' own noise: a small change of a setting can move a pair's "
+              "moved median by a pixel or more."]
+    return lines
+
+
+def _span(bounds: tuple[float, float], signed: bool = False) -> str:
+    fmt = "{:+.1f}" if signed else "{:.1f}"
+    lo, hi = bounds
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return "[-]"
+    return f"[{fmt.format(lo)}, {fmt.format(hi)}]"
 
 
 def _px(v: float) -> str:
