@@ -87,3 +87,19 @@ def test_summary_gives_the_intervals_and_the_change_against_the_first_method():
     assert ref_row.endswith("| - | - |")
     one_pair = summary_markdown(Evaluation(["ref"], runs[:1], {}, {}))
     assert "How sure" not in one_pair
+
+
+def test_pooled_figures_carry_their_intervals_and_the_console_shows_them():
+    from woolview.cli import _with_interval
+
+    values = _pairs(np.linspace(5.0, 15.0, 6), n=20)
+    ev = Evaluation(["ref"], [_run(f"f/{i:02d}", "ref", v) for i, v in enumerate(values)], {}, {})
+    pooled = ev.pooled("ref")
+    assert pooled["moved_median_interval_px"] == list(pair_bootstrap(values, 50))
+    assert pooled["moved_p90_interval_px"] == list(pair_bootstrap(values, 90))
+    lo, hi = pooled["moved_median_interval_px"]
+    assert _with_interval(pooled, "median") == (
+        f"{pooled['moved_median_px']:6.1f} px [{lo:.1f}, {hi:.1f}]")
+    one = Evaluation(["ref"], [_run("f/00", "ref", values[0])], {}, {}).pooled("ref")
+    assert "moved_median_interval_px" not in one
+    assert _with_interval(one, "p90") == f"{one['moved_p90_px']:6.1f} px"

@@ -10,6 +10,7 @@ nothing that succeeded); or ``error: interrupted`` and exit code 130 on Ctrl-C
 from __future__ import annotations
 
 import functools
+import math
 import os
 import signal
 import sys
@@ -671,19 +672,28 @@ def eval_(
     out_console.print(f"evaluated {len(found)} pairs; wrote {out}/ (results.csv, summary.md, plots)")
     for m, s in results["methods"].items():
         out_console.print(
-            f"  {m:<28} moved median {s['moved_median_px']:6.1f} px  p90 {s['moved_p90_px']:6.1f} px"
-            f"  all median {s['median_px']:5.1f} px  failed {s['failed']}"
-        )
+            f"  {m:<28} moved median {_with_interval(s, 'median')}  p90 {_with_interval(s, 'p90')}"
+            f"  all median {s['median_px']:5.1f} px  failed {s['failed']}", markup=False)
     if results.get("methods_unmarked_photos"):
         out_console.print("against the marker truth moved onto the unmarked photos (unmarked/):")
         for m, s in results["methods_unmarked_photos"].items():
             out_console.print(
-                f"  {m:<28} moved median {s['moved_median_px']:6.1f} px  p90 "
-                f"{s['moved_p90_px']:6.1f} px  all median {s['median_px']:5.1f} px")
+                f"  {m:<28} moved median {_with_interval(s, 'median')}  p90 "
+                f"{_with_interval(s, 'p90')}  all median {s['median_px']:5.1f} px", markup=False)
+    if any("moved_median_interval_px" in s for s in results["methods"].values()):
+        out_console.print("(in brackets: where 95 % of the figures lie when the pairs are drawn "
+                          "again; summary.md gives the changes between methods)")
     if all(s["failed"] >= s["pairs"] for s in results["methods"].values()):
         n = len(found)
         _fail(f"no method succeeded on {'the pair' if n == 1 else f'any of the {n} pairs'}; "
               f"the errors are in {out / 'results.csv'}")
+
+
+def _with_interval(stats: dict, key: str) -> str:
+    """``9.1 px [7.9, 10.3]``: a pooled moved figure and its interval where there is one."""
+    text = f"{stats[f'moved_{key}_px']:6.1f} px"
+    lo, hi = stats.get(f"moved_{key}_interval_px", (float("nan"), float("nan")))
+    return text + (f" [{lo:.1f}, {hi:.1f}]" if math.isfinite(lo) and math.isfinite(hi) else "")
 
 
 @contextmanager

@@ -95,6 +95,10 @@ class Evaluation:
         out["pairs"] = len(runs)
         out["failed"] = len(runs) - len(ok)
         out["median_seconds"] = float(np.median([r.seconds for r in ok])) if ok else float("nan")
+        moved = [r.markers.error[r.markers.moved] for r in ok]
+        if len(moved) >= 2:  # how sure: the pairs drawn again (woolview.eval.bootstrap)
+            for q, key in ((50.0, "moved_median_interval_px"), (90.0, "moved_p90_interval_px")):
+                out[key] = list(bootstrap.pair_bootstrap(moved, q))
         for key, attr in (("median_matches", "n_matches"), ("median_edge_matches", "n_edge_matches")):
             vals = [getattr(r, attr) for r in ok if getattr(r, attr) is not None]
             out[key] = float(np.median(vals)) if vals else float("nan")
@@ -554,10 +558,9 @@ def intervals_markdown(evaluation: Evaluation) -> list[str]:
         errs = per_method[m]
         if not errs:
             continue
-        cells = []
-        for q in (50.0, 90.0):
-            figure = error_stats(np.concatenate(list(errs.values())))["median" if q == 50 else "p90"]
-            cells.append(f"{_px(figure)} {_span(bootstrap.pair_bootstrap(list(errs.values()), q))}")
+        pooled = evaluation.pooled(m)
+        cells = [f"{_px(pooled[f'moved_{k}_px'])} "
+                 f"{_span(pooled.get(f'moved_{k}_interval_px', _NO_SPAN))}" for k in ("median", "p90")]
         common = [p for p in errs if p in per_method[ref]]
         for q in (50.0, 90.0):
             if m == ref or len(common) < 2:
@@ -579,6 +582,9 @@ def intervals_markdown(evaluation: Evaluation) -> list[str]:
               "out the methods' own noise: a small change of a setting can move a pair's "
               "moved median by a pixel or more."]
     return lines
+
+
+_NO_SPAN = (float("nan"), float("nan"))
 
 
 def _span(bounds: tuple[float, float], signed: bool = False) -> str:
