@@ -560,7 +560,8 @@ def intervals_markdown(evaluation: Evaluation) -> list[str]:
             continue
         pooled = evaluation.pooled(m)
         cells = [f"{_px(pooled[f'moved_{k}_px'])} "
-                 f"{_span(pooled.get(f'moved_{k}_interval_px', _NO_SPAN))}" for k in ("median", "p90")]
+                 f"{_span(pooled.get(f'moved_{k}_interval_px', _NO_SPAN))}"
+                 for k in ("median", "p90")]
         common = [p for p in errs if p in per_method[ref]]
         for q in (50.0, 90.0):
             if m == ref or len(common) < 2:
@@ -577,7 +578,7 @@ def intervals_markdown(evaluation: Evaluation) -> list[str]:
               f"each draw pooling the moved markers of as many pairs as there are; {level} of "
               "the draws' figures lie in the brackets. Whole pairs are drawn because the "
               "markers of a pair share its pins, photos and pull. A change is computed on the "
-              f"pairs both methods scored, the same pairs drawn for both; one whose bracket "
+              "pairs both methods scored, the same pairs drawn for both; one whose bracket "
               "holds 0 is within what another choice of pairs would give. The brackets leave "
               "out the methods' own noise: a small change of a setting can move a pair's "
               "moved median by a pixel or more."]
