@@ -103,3 +103,20 @@ def test_pooled_figures_carry_their_intervals_and_the_console_shows_them():
     one = Evaluation(["ref"], [_run("f/00", "ref", values[0])], {}, {}).pooled("ref")
     assert "moved_median_interval_px" not in one
     assert _with_interval(one, "p90") == f"{one['moved_p90_px']:6.1f} px"
+
+
+def test_each_draws_figure_is_numpys_percentile_of_its_pairs():
+    from woolview.eval.bootstrap import _pooled
+
+    rng = np.random.default_rng(1)
+    for trial in range(60):
+        values = [rng.random(rng.integers(0, 30)) * 20 for _ in range(rng.integers(1, 8))]
+        for v in values:
+            if len(v) and rng.random() < 0.3:
+                v[0] = np.nan
+        draws = pair_draws(len(values), 40, trial)
+        q = (50.0, 90.0, 10.0, 0.0, 100.0)[trial % 5]
+        for row, got in zip(draws, _pooled(values, draws, q)):
+            pooled = np.concatenate([values[i] for i in row])
+            pooled = pooled[np.isfinite(pooled)]
+            assert got == pytest.approx(np.percentile(pooled, q)) if len(pooled) else np.isnan(got)

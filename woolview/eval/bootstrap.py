@@ -10,8 +10,6 @@ same pairs for two methods, so that what the pairs share cancels out of the chan
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
 __all__ = ["DRAWS", "LEVEL", "interval", "pair_bootstrap", "pair_draws", "paired_difference"]
@@ -30,16 +28,25 @@ def pair_draws(n_pairs: int, draws: int = DRAWS, seed: int = 0) -> np.ndarray:
 
 
 def _pooled(values: list[np.ndarray], draws: np.ndarray, q: float) -> np.ndarray:
-    """(draws,) the ``q``-th percentile of the finite values of each draw's pairs."""
+    """(draws,) the ``q``-th percentile of the finite values of each draw's pairs (NaN for a
+    draw without any), interpolated linearly as :func:`numpy.percentile` does."""
     width = max((len(v) for v in values), default=0)
-    padded = np.full((len(values), max(width, 1)), np.nan)
+    padded = np.full((len(values), max(width, 1)), np.inf)
     for i, v in enumerate(values):
         padded[i, : len(v)] = v
-    padded[~np.isfinite(padded)] = np.nan
-    pooled = padded[draws].reshape(len(draws), -1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # a draw of pairs without markers
-        return np.nanpercentile(pooled, q, axis=1)
+    padded[~np.isfinite(padded)] = np.inf
+    counts = np.isfinite(padded).sum(axis=1)[draws].sum(axis=1)
+    ranked = np.sort(padded[draws].reshape(len(draws), -1), axis=1)  # the missing ones last
+    at = q / 100.0 * np.maximum(counts - 1, 0)
+    lo = np.floor(at).astype(np.int64)
+    hi = np.minimum(lo + 1, np.maximum(counts - 1, 0))
+    rows = np.arange(len(draws))
+    a, b = ranked[rows, lo], ranked[rows, hi]
+    with np.errstate(invalid="ignore"):
+        out = a + (b - a) * (at - lo)
+    out[hi == lo] = a[hi == lo]
+    out[counts == 0] = np.nan
+    return out
 
 
 def interval(samples: np.ndarray, level: float = LEVEL) -> tuple[float, float]:
