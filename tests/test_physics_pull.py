@@ -9,10 +9,13 @@ from woolview.core.errors import ConfigError, EmptyMaskError
 from woolview.physics.pull import (
     PullPath,
     RegistrationArrays,
+    first_meeting,
+    gripper_tracks,
     infer_pull,
     load_pull,
     load_registration,
     parse_pull,
+    stop_before_meeting,
 )
 
 
@@ -113,3 +116,96 @@ def test_registration_npz(tmp_path):
     np.savez(tmp_path / "partial.npz", map_x=map_x)
     with pytest.raises(ConfigError, match="lacks"):
         load_registration(tmp_path / "partial.npz")
+
+
+M_PER_PX = 0.001
+
+
+def head_on(gap=200.0, radius=20.0, speed=0.1, duration=2.0):
+    """Two grippers ``gap`` px apart (centres) moving straight at each other."""
+    return parse_pull([
+        {"position": [100, 50], "radius": radius, "direction": [1, 0], "speed": speed,
+         "duration": duration},
+        {"position": [100 + gap, 50], "radius": radius, "direction": [-1, 0], "speed": speed,
+         "duration": duration},
+    ])
+
+
+def test_grippers_closing_in_meet_when_their_rims_do():
+    pull = head_on()
+    # rims 160 px apart, closing at 2 x 100 px/s: they overlap by the 0.5 px allowed at
+    # 0.8025 s and are less than 29.5 px apart from 0.6525 s
+    t, i, j = first_meeting(pull, m_per_px=M_PER_PX)
+    assert (i, j) == (0, 1) and t == pytest.approx(0.8025, abs=1.5e-3)
+    t30, _, _ = first_meeting(pull, m_per_px=M_PER_PX, gap_px=30.0)
+    assert t30 == pytest.approx(0.6525, abs=1.5e-3)
+    tracks = gripper_tracks(pull, np.array([0.0, 0.5, 5.0]), m_per_px=M_PER_PX)
+    assert np.allclose(tracks[:, 0, 0], [100, 150, 300]) and np.allclose(tracks[:, 1, 0], [300, 250, 100])
+    # they stop before: 0.6 s x 100 px/s each leaves the rims 40 px apart
+    assert first_meeting(head_on(duration=0.6), m_per_px=M_PER_PX, gap_px=30.0) is None
+
+
+def test_discs_moving_together_never_meet():
+    one = {"radius": 30, "direction": [1, 1], "speed": 0.1, "duration": 3.0}
+    overlapping = parse_pull([{**one, "position": [100, 100]}, {**one, "position": [140, 100]}])
+    assert first_meeting(overlapping, m_per_px=M_PER_PX, gap_px=50.0) is None
+    parting = parse_pull([{**one, "position": [100, 100], "direction": [-1, 0]},
+                          {**one, "position": [140, 100], "direction": [1, 0]}])
+    assert first_meeting(parting, m_per_px=M_PER_PX, gap_px=50.0) is None
+    assert first_meeting(parse_pull({**one, "position": [1, 1]}), m_per_px=M_PER_PX) is None
+
+
+def test_a_later_start_delays_the_meeting():
+    pull = head_on()
+    late = pull.model_copy(update={"grippers": [pull.grippers[0],
+                                                pull.grippers[1].model_copy(update={"start": 1.0})]})
+    t, _, _ = first_meeting(late, m_per_px=M_PER_PX)
+    assert t == pytest.approx(1.3025, abs=2e-3)  # 100 t + 100 (t - 1) = 160.5
+
+
+def test_stopping_before_the_meeting():
+    pull = head_on()
+    assert stop_before_meeting(head_on(duration=0.6), m_per_px=M_PER_PX, gap_px=30.0).notes == {}
+    stopped = stop_before_meeting(pull, m_per_px=M_PER_PX, gap_px=30.0)
+    assert first_meeting(stopped, m_per_px=M_PER_PX, gap_px=30.0) is None
+    durations = [g.duration for g in stopped.grippers]
+    assert durations[0] == durations[1] and 0.649 < durations[0] < 0.6525
+    assert stopped.notes["stopped"]["grippers"] == [1, 2]
+    assert pull.grippers[0].duration == 2.0  # the pull given is left as it was
+
+
+def two_pieces_registration():
+    """Two strips pulled off a fleece, one at the top and one at the bottom, whose edge
+    wool moved towards each other: the inferred grippers would cross the fleece and meet."""
+    shape = (300, 300)
+    before = np.zeros(shape, bool)
+    before[30:270, 30:270] = True
+    removed = np.zeros(shape, bool)
+    removed[30:80, 60:240] = True
+    removed[220:270, 60:240] = True
+    after = before & ~removed
+    ys, xs = np.mgrid[35:270:5, 35:270:5]
+    b = np.column_stack([xs.ravel(), ys.ravel()]).astype(float)
+    keep = ~removed[b[:, 1].astype(int), b[:, 0].astype(int)]
+    b = b[keep]
+    a = b.copy()
+    a[b[:, 1] < 150] += (0.0, 10.0)
+    a[b[:, 1] >= 150] += (0.0, -10.0)
+    return RegistrationArrays(removed, before, after, b, a)
+
+
+def test_inferred_grippers_stop_before_they_meet():
+    reg = two_pieces_registration()
+    free = infer_pull(reg, m_per_px=M_PER_PX, min_gap_px=None)
+    assert first_meeting(free, m_per_px=M_PER_PX, gap_px=60.0) is not None
+    assert "stopped" not in free.notes
+    pull = infer_pull(reg, m_per_px=M_PER_PX)
+    assert first_meeting(pull, m_per_px=M_PER_PX, gap_px=60.0) is None
+    assert pull.notes["stopped"]["grippers"] == [1, 2]
+    assert pull.end_time < free.end_time
+    from woolview.physics.correspond import infer_pull_as
+
+    region = infer_pull_as(reg, "region", speed=0.1, m_per_px=M_PER_PX, particles=4000)
+    gap = 4 * np.sqrt(reg.before_mask.sum() / 4000)
+    assert region.notes["stopped"]["gap_px"] == pytest.approx(gap, abs=0.05)
+    assert first_meeting(region, m_per_px=M_PER_PX, gap_px=gap) is None

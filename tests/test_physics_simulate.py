@@ -144,6 +144,11 @@ def test_bad_input_is_a_clear_error(pair_files, tmp_path):
     background = {"grippers": [{**PULL["grippers"][0], "position": [5, 5]}]}
     with pytest.raises(ConfigError, match="holds no wool"):
         run_simulation(b, a, tmp_path / "x", pull=background, **kw)
+    g = PULL["grippers"][0]
+    crossing = {"grippers": [{**g, "position": [200, 120]},
+                             {**g, "position": [300, 120], "direction": [-1, 0]}]}
+    with pytest.raises(ConfigError, match="grippers 1 and 2 come within one simulation cell"):
+        run_simulation(b, a, tmp_path / "x", pull=crossing, **kw)
     with pytest.raises(ConfigError, match="needs a registration"):
         run_simulation(b, a, tmp_path / "x", pull="auto", **kw)
     with pytest.raises(SimulationError, match="unstable|left the simulation"):

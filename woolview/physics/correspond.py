@@ -34,7 +34,7 @@ from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
 from ..core.types import Matches
 from .body import DEFAULT_MM_PER_PX, build_body
 from .material import SimulationParams, load_params, parse_params
-from .pull import PullPath, RegistrationArrays, infer_pull
+from .pull import PullPath, RegistrationArrays, infer_pull, stop_before_meeting
 
 __all__ = ["PhysicsCorrespondences", "infer_pull_as", "load_material", "local_stretch",
            "physics_correspondences", "region_pull", "shipped_material_path"]
@@ -95,6 +95,7 @@ def region_pull(
     min_radius_px: float = 8.0,
     max_radius_px: float = 80.0,
     m_per_px: float = DEFAULT_MM_PER_PX / 1000.0,
+    min_gap_px: float | None = 60.0,
 ) -> PullPath:
     """A pull that holds the whole removed piece, not one disc of it.
 
@@ -106,18 +107,22 @@ def region_pull(
     ``inset_px`` inside it, deepest first, until its core is covered or
     ``max_grippers`` are placed (shared out by area); they all move the way and the
     distance ``infer_pull`` infers for the region, so the piece is lifted off as one
-    and the wool between the discs and the kept fleece stretches and tears.
+    and the wool between the discs and the kept fleece stretches and tears. Where
+    the discs of two regions would come within ``min_gap_px`` of each other, the
+    pull stops just before (:func:`~woolview.physics.pull.stop_before_meeting`).
 
     Returns
     -------
     PullPath
-        ``source="inferred"``; ``notes["model"] = "region"``.
+        ``source="inferred"``; ``notes["model"] = "region"``; ``notes["stopped"]``
+        where the pull was stopped early.
     """
     from scipy import ndimage
 
     from .pull import Gripper
 
-    point = infer_pull(registration, max_grippers=max_regions, speed=speed, m_per_px=m_per_px)
+    point = infer_pull(registration, max_grippers=max_regions, speed=speed, m_per_px=m_per_px,
+                       min_gap_px=None)
     removed = registration.removed & registration.before_mask
     labels, _ = ndimage.label(removed)
     regions = [int(labels[int(g.position[1]), int(g.position[0])]) for g in point.grippers]
@@ -153,8 +158,11 @@ def region_pull(
             free[y0:y1, x0:x1] &= (xx - x) ** 2 + (yy - y) ** 2 > (1.6 * r) ** 2
         notes.append({**note, "discs": placed,
                       "core_covered": round(1.0 - float(free.sum()) / max(total, 1), 3)})
-    return PullPath(grippers=grippers[:16], source="inferred",
+    pull = PullPath(grippers=grippers[:16], source="inferred",
                     notes={"model": "region", "grippers": notes})
+    if min_gap_px is None:
+        return pull
+    return stop_before_meeting(pull, m_per_px=m_per_px, gap_px=min_gap_px)
 
 
 def infer_pull_as(registration: RegistrationArrays, model: str, *, speed: float,
@@ -163,14 +171,17 @@ def infer_pull_as(registration: RegistrationArrays, model: str, *, speed: float,
     or ``"point"`` (:func:`~woolview.physics.pull.infer_pull`).
 
     With ``particles`` (how many the fleece will be sampled with), no disc of a region
-    pull is smaller than the particle spacing, so that each holds wool."""
+    pull is smaller than the particle spacing, so that each holds wool, and no two
+    grippers come closer than two simulation cells (four spacings; otherwise 60 px)."""
+    min_r, gap = 8.0, 60.0
+    if particles:
+        spacing = float(np.sqrt(registration.before_mask.sum() / particles))
+        min_r, gap = max(min_r, spacing), 4.0 * spacing
     if model == "region":
-        min_r = 8.0
-        if particles:
-            min_r = max(min_r, float(np.sqrt(registration.before_mask.sum() / particles)))
-        return region_pull(registration, speed=speed, m_per_px=m_per_px, min_radius_px=min_r)
+        return region_pull(registration, speed=speed, m_per_px=m_per_px, min_radius_px=min_r,
+                           min_gap_px=gap)
     if model == "point":
-        return infer_pull(registration, speed=speed, m_per_px=m_per_px)
+        return infer_pull(registration, speed=speed, m_per_px=m_per_px, min_gap_px=gap)
     raise ConfigError(f"unknown pull model {model!r}; choose region or point")
 
 

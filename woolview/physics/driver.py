@@ -42,6 +42,7 @@ from .mpm import Ground, MPMSolver, SimulationError, stable_dt
 from .pull import (
     PullPath,
     RegistrationArrays,
+    first_meeting,
     infer_pull,
     load_pull,
     load_registration,
@@ -199,8 +200,8 @@ def simulate(
     Raises
     ------
     ConfigError
-        A gripper outside the photo or holding no wool, a pull far beyond the
-        photo, or too many substeps.
+        A gripper outside the photo or holding no wool, two grippers that meet, a
+        pull far beyond the photo, or too many substeps.
     SimulationError
         The simulation blew up (NaN) or left its grid.
     """
@@ -219,6 +220,15 @@ def simulate(
             x, y = pull.grippers[i].position
             raise ConfigError(f"gripper {i + 1} at ({x:.0f}, {y:.0f}) px holds no wool: "
                               "no particle lies within its radius")
+    cell_px = dx / body.m_per_px
+    meeting = first_meeting(pull, m_per_px=body.m_per_px, gap_px=cell_px)
+    if meeting is not None:
+        t_meet, i, j = meeting
+        raise ConfigError(
+            f"grippers {i + 1} and {j + 1} come within one simulation cell ({cell_px:.0f} px) "
+            f"of each other at t = {t_meet:.2f} s, crushing the wool between them; stop "
+            "them earlier or move them apart"
+        )
     end_time = pull.end_time + solver.hold_time
     dt_max = solver.dt or stable_dt(material, dx=dx, plane_stress=dim == 2,
                                     pull_speed=pull.max_speed, cfl=solver.cfl)

@@ -117,6 +117,75 @@ class PullPath(BaseModel):
         return c + u * d[:, None]
 
 
+def gripper_tracks(pull: PullPath, times: np.ndarray, *, m_per_px: float) -> np.ndarray:
+    """``(T, G, 2)`` gripper centres at ``times`` (s), before-photo px."""
+    c = np.array([g.position for g in pull.grippers], np.float64)
+    v = np.array([np.asarray(g.direction) * g.speed for g in pull.grippers]) / m_per_px
+    start = np.array([g.start for g in pull.grippers])
+    dur = np.array([g.duration for g in pull.grippers])
+    moved = np.clip(np.asarray(times, np.float64)[:, None] - start, 0.0, dur)
+    return c + moved[:, :, None] * v
+
+
+def first_meeting(pull: PullPath, *, m_per_px: float, gap_px: float = 0.0,
+                  samples: int = 2048) -> tuple[float, int, int] | None:
+    """When two grippers first close in on each other to less than ``gap_px`` apart.
+
+    Two discs that come that close crush the wool between them, which no material
+    survives: the explicit solver blows up. Discs that start closer (one removed piece
+    held by several) and keep their distance do not count; they meet only when
+    their gap shrinks below both ``gap_px`` and its start.
+
+    Parameters
+    ----------
+    pull : PullPath
+    m_per_px : float
+    gap_px : float
+        Distance between the discs' rims, px.
+    samples : int
+        Instants checked between the start and :attr:`PullPath.end_time`.
+
+    Returns
+    -------
+    (time_s, i, j) or None
+        The first instant at which grippers ``i < j`` (0-based) are too close.
+    """
+    g = len(pull.grippers)
+    if g < 2:
+        return None
+    times = np.linspace(0.0, pull.end_time, int(samples) + 1)
+    tracks = gripper_tracks(pull, times, m_per_px=m_per_px)
+    r = np.array([gr.radius for gr in pull.grippers])
+    gap = np.linalg.norm(tracks[:, :, None] - tracks[:, None, :], axis=-1) - (r[:, None] + r)
+    limit = np.minimum(gap[0], gap_px) - 0.5
+    iu = np.triu_indices(g, 1)
+    close = gap[:, iu[0], iu[1]] < limit[iu]
+    hit = np.nonzero(close.any(axis=1))[0]
+    if len(hit) == 0:
+        return None
+    k = int(hit[0])
+    pair = int(np.argmax(close[k]))
+    return float(times[k]), int(iu[0][pair]), int(iu[1][pair])
+
+
+def stop_before_meeting(pull: PullPath, *, m_per_px: float, gap_px: float) -> PullPath:
+    """``pull`` stopped, every gripper at once, just before two of its grippers meet
+    (:func:`first_meeting`); unchanged if none do. The pull inferred for two removed
+    pieces can send their grippers across each other's path; stopping there keeps
+    what both pulls did before. ``notes["stopped"]`` says when and which grippers."""
+    samples = 2048
+    meeting = first_meeting(pull, m_per_px=m_per_px, gap_px=gap_px, samples=samples)
+    if meeting is None:
+        return pull
+    t_meet, i, j = meeting
+    t_stop = max(t_meet - pull.end_time / samples, 0.0)
+    grippers = [gr.model_copy(update={"duration": max(min(gr.duration, t_stop - gr.start), 1e-3)})
+                for gr in pull.grippers]
+    notes = {**pull.notes, "stopped": {"time_s": round(t_stop, 4), "grippers": [i + 1, j + 1],
+                                       "gap_px": round(float(gap_px), 1)}}
+    return pull.model_copy(update={"grippers": grippers, "notes": notes})
+
+
 def parse_pull(data: Any) -> PullPath:
     """Validate a parsed pull JSON object (a :class:`PullPath`, or one gripper, or a
     list of grippers)."""
@@ -230,6 +299,7 @@ def infer_pull(
     min_area_fraction: float = 0.005,
     min_matches: int = 5,
     m_per_px: float = 0.00054,
+    min_gap_px: float | None = 60.0,
 ) -> PullPath:
     """Infer the pull from a registration (thesis 6.2).
 
@@ -242,7 +312,9 @@ def infer_pull(
     from the kept wool's centroid to the region's, and ``notes`` says so.  The
     gripper travels the region's length along that direction plus ``band_px``: the
     piece clears the place it lay in (the after photo cannot say how far it went,
-    only that it left).
+    only that it left). Where two grippers' paths would bring them within
+    ``min_gap_px`` of each other, the whole pull stops just before
+    (:func:`stop_before_meeting`).
 
     Parameters
     ----------
@@ -256,11 +328,15 @@ def infer_pull(
         Removed regions smaller than this fraction of the before fleece are ignored.
     min_matches : int
     m_per_px : float
+    min_gap_px : float or None
+        Closest the grippers' rims may come, px (about two simulation cells; None:
+        not checked).
 
     Returns
     -------
     PullPath
-        With ``source="inferred"`` and per-gripper ``notes``.
+        With ``source="inferred"`` and per-gripper ``notes``; ``notes["stopped"]``
+        where the pull was stopped early.
     """
     reg = registration
     removed = reg.removed & reg.before_mask
@@ -304,4 +380,7 @@ def infer_pull(
                                 duration=max(distance_px * m_per_px / speed, 1e-3)))
         notes.append({"direction_from": how, "edge_matches": int(len(disp)),
                       "region_area_px": int(areas[idx]), "distance_px": round(distance_px, 1)})
-    return PullPath(grippers=grippers, source="inferred", notes={"grippers": notes})
+    pull = PullPath(grippers=grippers, source="inferred", notes={"grippers": notes})
+    if min_gap_px is None:
+        return pull
+    return stop_before_meeting(pull, m_per_px=m_per_px, gap_px=min_gap_px)
