@@ -388,12 +388,15 @@ def _resolve_registration(registration: Any) -> RegistrationArrays | None:
     raise ConfigError("registration must be RegistrationArrays or a registration.npz path")
 
 
-def _resolve_pull(pull: Any, registration: RegistrationArrays | None, m_per_px: float) -> PullPath:
+def _resolve_pull(pull: Any, registration: RegistrationArrays | None, m_per_px: float,
+                  particles: int) -> PullPath:
     if isinstance(pull, str) and pull == "auto":
         if registration is None:
             raise ConfigError("--pull auto needs a registration (registration.npz or matches); "
                               "give one, or a pull file")
-        return infer_pull(registration, m_per_px=m_per_px)
+        # grippers at least two simulation cells (four particle spacings) apart
+        spacing = float(np.sqrt(registration.before_mask.sum() / max(int(particles), 1)))
+        return infer_pull(registration, m_per_px=m_per_px, min_gap_px=max(60.0, 4.0 * spacing))
     if isinstance(pull, (str, Path)):
         return load_pull(pull)
     return parse_pull(pull)
@@ -557,7 +560,7 @@ def run_simulation(
     after_mask = reg.after_mask if reg is not None else segment_fleece(pair.after)
     report(progress, "scene", 0.2)
     m_per_px = mm_per_px / 1000.0
-    the_pull = _resolve_pull(pull, reg, m_per_px)
+    the_pull = _resolve_pull(pull, reg, m_per_px, particles)
     the_pull.check_inside(pair.shape)
     check_cancel(cancel)
     scan = None
