@@ -140,7 +140,8 @@ def test_grippers_closing_in_meet_when_their_rims_do():
     t30, _, _ = first_meeting(pull, m_per_px=M_PER_PX, gap_px=30.0)
     assert t30 == pytest.approx(0.6525, abs=1.5e-3)
     tracks = gripper_tracks(pull, np.array([0.0, 0.5, 5.0]), m_per_px=M_PER_PX)
-    assert np.allclose(tracks[:, 0, 0], [100, 150, 300]) and np.allclose(tracks[:, 1, 0], [300, 250, 100])
+    assert np.allclose(tracks[:, 0, 0], [100, 150, 300])
+    assert np.allclose(tracks[:, 1, 0], [300, 250, 100])
     # they stop before: 0.6 s x 100 px/s each leaves the rims 40 px apart
     assert first_meeting(head_on(duration=0.6), m_per_px=M_PER_PX, gap_px=30.0) is None
 
@@ -157,8 +158,8 @@ def test_discs_moving_together_never_meet():
 
 def test_a_later_start_delays_the_meeting():
     pull = head_on()
-    late = pull.model_copy(update={"grippers": [pull.grippers[0],
-                                                pull.grippers[1].model_copy(update={"start": 1.0})]})
+    second = pull.grippers[1].model_copy(update={"start": 1.0})
+    late = pull.model_copy(update={"grippers": [pull.grippers[0], second]})
     t, _, _ = first_meeting(late, m_per_px=M_PER_PX)
     assert t == pytest.approx(1.3025, abs=2e-3)  # 100 t + 100 (t - 1) = 160.5
 

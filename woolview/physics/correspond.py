@@ -34,7 +34,7 @@ from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
 from ..core.types import Matches
 from .body import DEFAULT_MM_PER_PX, build_body
 from .material import SimulationParams, load_params, parse_params
-from .pull import PullPath, RegistrationArrays, infer_pull, stop_before_meeting
+from .pull import PullPath, RegistrationArrays, infer_pull, stop_before_meeting, two_cells_px
 
 __all__ = ["PhysicsCorrespondences", "infer_pull_as", "load_material", "local_stretch",
            "physics_correspondences", "region_pull", "shipped_material_path"]
@@ -175,8 +175,8 @@ def infer_pull_as(registration: RegistrationArrays, model: str, *, speed: float,
     grippers come closer than two simulation cells (four spacings; otherwise 60 px)."""
     min_r, gap = 8.0, 60.0
     if particles:
-        spacing = float(np.sqrt(registration.before_mask.sum() / particles))
-        min_r, gap = max(min_r, spacing), 4.0 * spacing
+        gap = two_cells_px(registration.before_mask.sum(), particles)
+        min_r = max(min_r, gap / 4.0)
     if model == "region":
         return region_pull(registration, speed=speed, m_per_px=m_per_px, min_radius_px=min_r,
                            min_gap_px=gap)

@@ -47,6 +47,7 @@ from .pull import (
     load_pull,
     load_registration,
     parse_pull,
+    two_cells_px,
 )
 from .render import damage_image, damage_rgb, particle_mask, render_particles
 
@@ -394,9 +395,8 @@ def _resolve_pull(pull: Any, registration: RegistrationArrays | None, m_per_px: 
         if registration is None:
             raise ConfigError("--pull auto needs a registration (registration.npz or matches); "
                               "give one, or a pull file")
-        # grippers at least two simulation cells (four particle spacings) apart
-        spacing = float(np.sqrt(registration.before_mask.sum() / max(int(particles), 1)))
-        return infer_pull(registration, m_per_px=m_per_px, min_gap_px=max(60.0, 4.0 * spacing))
+        gap = max(60.0, two_cells_px(registration.before_mask.sum(), particles))
+        return infer_pull(registration, m_per_px=m_per_px, min_gap_px=gap)
     if isinstance(pull, (str, Path)):
         return load_pull(pull)
     return parse_pull(pull)

@@ -168,6 +168,12 @@ def first_meeting(pull: PullPath, *, m_per_px: float, gap_px: float = 0.0,
     return float(times[k]), int(iu[0][pair]), int(iu[1][pair])
 
 
+def two_cells_px(fleece_px: float, particles: int) -> float:
+    """Two simulation cells, px, for a fleece of ``fleece_px`` pixels sampled with
+    ``particles`` particles (a cell holds four: two particle spacings across)."""
+    return 4.0 * float(np.sqrt(fleece_px / max(int(particles), 1)))
+
+
 def stop_before_meeting(pull: PullPath, *, m_per_px: float, gap_px: float) -> PullPath:
     """``pull`` stopped, every gripper at once, just before two of its grippers meet
     (:func:`first_meeting`); unchanged if none do. The pull inferred for two removed
