@@ -173,7 +173,7 @@ class TestRuns:
                         dt=40 * stable_dt(mat, dx=DX, plane_stress=True),
                         grippers=Grippers(np.array([[0.1, 0.075]]), np.array([[2.0, 0.0]]),
                                           np.zeros(1), np.ones(1), np.array([0.02])))
-        with pytest.raises(SimulationError, match="unstable|left the simulation"):
+        with pytest.raises(SimulationError, match="became unstable by t = .* grid cell in one substep"):
             for _ in range(50):
                 sim.step(20)
                 sim.check()

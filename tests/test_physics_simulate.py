@@ -151,7 +151,7 @@ def test_bad_input_is_a_clear_error(pair_files, tmp_path):
         run_simulation(b, a, tmp_path / "x", pull=crossing, **kw)
     with pytest.raises(ConfigError, match="needs a registration"):
         run_simulation(b, a, tmp_path / "x", pull="auto", **kw)
-    with pytest.raises(SimulationError, match="unstable|left the simulation"):
+    with pytest.raises(SimulationError, match="became unstable"):
         run_simulation(b, a, tmp_path / "x", pull=PULL,
                        **{**kw, "params": {"solver": {"dt": 0.004, "hold_time": 0.0}}})
     assert not (tmp_path / "x" / "report.json").exists()

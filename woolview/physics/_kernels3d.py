@@ -307,8 +307,12 @@ def g2p(
             vn = wp.dot(new_v, ground_n)
             if vn < 0.0:
                 new_v = new_v - vn * ground_n
+    # a stable explicit step never moves wool a whole cell; 3 (bits 1 and 2) so
+    # that a blow-up is reported as one even where it also leaves the grid
+    if wp.length(xn - x[p]) > grid.dx:
+        wp.atomic_max(flag, 0, 3)
     if not (wp.isfinite(xn[0]) and wp.isfinite(xn[1]) and wp.isfinite(xn[2])):
-        wp.atomic_max(flag, 0, 1)
+        wp.atomic_max(flag, 0, 3)
         xn = x[p]
     hi = grid.lo + wp.vec3(float(grid.nx - 1), float(grid.ny - 1), float(grid.nz - 1)) * grid.dx
     if xn[0] < grid.lo[0] or xn[1] < grid.lo[1] or xn[2] < grid.lo[2] or xn[0] > hi[0] or xn[1] > hi[1] or xn[2] > hi[2]:

@@ -412,12 +412,13 @@ class MPMSolver:
         flag = int(self.flag.numpy()[0])
         if flag & 1:
             raise SimulationError(
-                f"simulation became unstable at t = {self.time:.4f} s (NaN positions); "
+                f"simulation became unstable by t = {self.time:.4f} s (NaN positions, or wool "
+                "moving more than a grid cell in one substep); "
                 "lower solver.cfl or the stiffness, or raise the viscosity"
             )
         if flag & 2:
             raise SimulationError(
-                f"particles left the simulation domain at t = {self.time:.4f} s; "
+                f"particles left the simulation domain by t = {self.time:.4f} s; "
                 "the pull moves the wool beyond the grid or the simulation blew up"
             )
 
