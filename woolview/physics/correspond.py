@@ -34,7 +34,14 @@ from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
 from ..core.types import Matches
 from .body import DEFAULT_MM_PER_PX, build_body
 from .material import SimulationParams, load_params, parse_params
-from .pull import PullPath, RegistrationArrays, infer_pull, stop_before_meeting, two_cells_px
+from .pull import (
+    DEFAULT_GAP_PX,
+    PullPath,
+    RegistrationArrays,
+    infer_pull,
+    stop_before_meeting,
+    two_cells_px,
+)
 
 __all__ = ["PhysicsCorrespondences", "infer_pull_as", "load_material", "local_stretch",
            "physics_correspondences", "region_pull", "shipped_material_path"]
@@ -95,7 +102,7 @@ def region_pull(
     min_radius_px: float = 8.0,
     max_radius_px: float = 80.0,
     m_per_px: float = DEFAULT_MM_PER_PX / 1000.0,
-    min_gap_px: float | None = 60.0,
+    min_gap_px: float | None = DEFAULT_GAP_PX,
 ) -> PullPath:
     """A pull that holds the whole removed piece, not one disc of it.
 
@@ -172,8 +179,9 @@ def infer_pull_as(registration: RegistrationArrays, model: str, *, speed: float,
 
     With ``particles`` (how many the fleece will be sampled with), no disc of a region
     pull is smaller than the particle spacing, so that each holds wool, and no two
-    grippers come closer than two simulation cells (four spacings; otherwise 60 px)."""
-    min_r, gap = 8.0, 60.0
+    grippers come closer than two simulation cells (four spacings; otherwise
+    :data:`~woolview.physics.pull.DEFAULT_GAP_PX`)."""
+    min_r, gap = 8.0, DEFAULT_GAP_PX
     if particles:
         gap = two_cells_px(registration.before_mask.sum(), particles)
         min_r = max(min_r, gap / 4.0)

@@ -40,6 +40,7 @@ from .material import (
 )
 from .mpm import Ground, MPMSolver, SimulationError, stable_dt
 from .pull import (
+    DEFAULT_GAP_PX,
     PullPath,
     RegistrationArrays,
     first_meeting,
@@ -395,7 +396,7 @@ def _resolve_pull(pull: Any, registration: RegistrationArrays | None, m_per_px: 
         if registration is None:
             raise ConfigError("--pull auto needs a registration (registration.npz or matches); "
                               "give one, or a pull file")
-        gap = max(60.0, two_cells_px(registration.before_mask.sum(), particles))
+        gap = max(DEFAULT_GAP_PX, two_cells_px(registration.before_mask.sum(), particles))
         return infer_pull(registration, m_per_px=m_per_px, min_gap_px=gap)
     if isinstance(pull, (str, Path)):
         return load_pull(pull)

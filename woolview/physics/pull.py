@@ -111,10 +111,15 @@ class PullPath(BaseModel):
 
     def end_positions_px(self, *, m_per_px: float) -> np.ndarray:
         """``(G, 2)`` where each gripper stops, px."""
-        c = np.array([g.position for g in self.grippers], np.float64)
-        u = np.array([g.direction for g in self.grippers], np.float64)
-        d = np.array([g.distance_m for g in self.grippers]) / m_per_px
-        return c + u * d[:, None]
+        return gripper_tracks(self, np.array([self.end_time]), m_per_px=m_per_px)[0]
+
+
+DEFAULT_GAP_PX = 60.0
+"""Closest an inferred pull lets two grippers' rims come, px, where the particle count
+is not known (two simulation cells at about 8,000 particles on the shared fleeces,
+1.7-1.8 million px)."""
+MEETING_SAMPLES = 2048
+"""Instants :func:`first_meeting` checks over a pull."""
 
 
 def gripper_tracks(pull: PullPath, times: np.ndarray, *, m_per_px: float) -> np.ndarray:
@@ -128,7 +133,7 @@ def gripper_tracks(pull: PullPath, times: np.ndarray, *, m_per_px: float) -> np.
 
 
 def first_meeting(pull: PullPath, *, m_per_px: float, gap_px: float = 0.0,
-                  samples: int = 2048) -> tuple[float, int, int] | None:
+                  samples: int = MEETING_SAMPLES) -> tuple[float, int, int] | None:
     """When two grippers first close in on each other to less than ``gap_px`` apart.
 
     Two discs that come that close crush the wool between them, which no material
@@ -179,12 +184,11 @@ def stop_before_meeting(pull: PullPath, *, m_per_px: float, gap_px: float) -> Pu
     (:func:`first_meeting`); unchanged if none do. The pull inferred for two removed
     pieces can send their grippers across each other's path; stopping there keeps
     what both pulls did before. ``notes["stopped"]`` says when and which grippers."""
-    samples = 2048
-    meeting = first_meeting(pull, m_per_px=m_per_px, gap_px=gap_px, samples=samples)
+    meeting = first_meeting(pull, m_per_px=m_per_px, gap_px=gap_px)
     if meeting is None:
         return pull
     t_meet, i, j = meeting
-    t_stop = max(t_meet - pull.end_time / samples, 0.0)
+    t_stop = max(t_meet - pull.end_time / MEETING_SAMPLES, 0.0)  # the instant checked before
     grippers = [gr.model_copy(update={"duration": max(min(gr.duration, t_stop - gr.start), 1e-3)})
                 for gr in pull.grippers]
     notes = {**pull.notes, "stopped": {"time_s": round(t_stop, 4), "grippers": [i + 1, j + 1],
@@ -305,7 +309,7 @@ def infer_pull(
     min_area_fraction: float = 0.005,
     min_matches: int = 5,
     m_per_px: float = 0.00054,
-    min_gap_px: float | None = 60.0,
+    min_gap_px: float | None = DEFAULT_GAP_PX,
 ) -> PullPath:
     """Infer the pull from a registration (thesis 6.2).
 
