@@ -43,12 +43,11 @@ from _common import dataset_path, machine
 from scipy.spatial import cKDTree
 
 from woolview.core.config import preset
-
 from woolview.dense.candidates import window_distances, window_offsets
 from woolview.dense.descriptors import describe, describe_turned, descriptor_field
 from woolview.features import detect_pair
-from woolview.pipeline import detection_scale
 from woolview.io.dataset import discover_dataset
+from woolview.pipeline import detection_scale
 from woolview.segment import fleece_masks
 
 NEAR_PX = 4
