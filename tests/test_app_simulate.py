@@ -408,6 +408,32 @@ def test_simulate_ui_keeps_good_grippers_and_drops_damaged_ones():
     assert clean_simulate_ui({"simulate": [1, 2]}) == ({}, ["ui.simulate must be an object"])
 
 
+def test_a_gripper_that_lets_go_keeps_its_release_through_the_app():
+    from dataclasses import replace
+
+    from woolview.app.pull_fields import to_pull_path
+
+    lets_go = replace(PULL_RIGHT, start=0.2, hold=0.5)
+    pull = to_pull_path([lets_go, GripperSpec(100, 80, 12, 30.0, 0.0)])
+    duration = pull.grippers[0].duration
+    assert pull.grippers[0].release == pytest.approx(0.2 + duration + 0.5)
+    assert pull.grippers[1].release is None
+    back = specs_from_pull(load_pull_json(pull.model_dump_json()))
+    assert back[0].hold == pytest.approx(0.5) and back[1].hold is None
+    ui = {"simulate": simulate_ui([lets_go], "user", {})}
+    clean, problems = clean_simulate_ui(json.loads(json.dumps(ui)))
+    assert problems == [] and clean["grippers"][0].hold == pytest.approx(0.5)
+    ui["simulate"]["grippers"][0]["release"] = "later"
+    clean, problems = clean_simulate_ui(ui)
+    assert clean.get("grippers", []) == [] and len(problems) == 1
+
+
+def load_pull_json(text):
+    from woolview.physics import parse_pull
+
+    return parse_pull(json.loads(text))
+
+
 # --- the 3D view ---------------------------------------------------------------------
 
 

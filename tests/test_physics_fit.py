@@ -25,6 +25,7 @@ from woolview.physics.fit import (  # noqa: E402
     fit_material,
     load_case,
     material_from_unit,
+    prepare_case,
     save_case,
     score_simulation,
     silhouette,
@@ -229,3 +230,20 @@ def test_failed_candidates_score_the_penalty(scene):
     assert failed and all(c["loss"] == PENALTY for c in failed)
     assert all("substeps" in t["error"] for c in failed for t in c["cases"].values())
     assert res.loss < PENALTY and res.loss == min([res.start["loss"], *losses])
+
+
+def test_a_user_pull_whose_grippers_meet_is_refused_before_any_candidate(scene):
+    from woolview.physics import RegistrationArrays
+
+    before, _, inside, cut = synthetic_pair()
+    ys, xs = np.nonzero(inside & ~cut)
+    b = np.column_stack([xs, ys])[::97].astype(float)
+    reg = RegistrationArrays(cut, inside, inside & ~cut, b, b + 1.0)
+    one = {"radius": 10, "speed": 0.3, "duration": 0.3}
+    head_on = parse_pull([{**one, "position": [300, 120], "direction": [1, 0]},
+                          {**one, "position": [340, 120], "direction": [-1, 0]}])
+    with pytest.raises(ConfigError, match="grippers 1 and 2 of the pull come within one simulation cell"):
+        prepare_case("meeting", before, reg, _settings(), pull=head_on)
+    apart = parse_pull([{**one, "position": [300, 60], "direction": [1, 0]},
+                        {**one, "position": [300, 180], "direction": [1, 0]}])
+    assert prepare_case("apart", before, reg, _settings(), pull=apart).pull == apart

@@ -158,7 +158,39 @@ class TestFracture:
             assert dist.max() <= 2.0 * DX, deg
 
 
+def stretch_and_let_go(release, *, hold=0.1, start=0.0):
+    """The 24 x 8 cm sheet stretched by 1 cm between a fixed gripper and a moving one,
+    which takes hold at ``start`` and lets go at ``release``: how far the wool under
+    it moved, mean x, m."""
+    material = MaterialParams()
+    pos, _ = lattice((0.05, 0.05), (0.24, 0.08))
+    r, cy, speed, duration = 0.02, 0.09, 0.2, 0.05
+    grippers = Grippers(
+        centres=np.array([[0.05 + r, cy], [0.29 - r, cy]]),
+        velocities=np.array([[0.0, 0.0], [speed, 0.0]]), start=np.array([0.0, start]),
+        duration=np.full(2, duration), radius=np.full(2, r), release=np.array([np.inf, release]))
+    dt = stable_dt(material, dx=DX, plane_stress=True, pull_speed=speed)
+    sim = MPMSolver(pos, np.full(len(pos), SPACING**2 * 0.04), np.tile([1.0, 0.0], (len(pos), 1)),
+                    material, dx=DX, lo=[0.0, 0.0], hi=[0.5, 0.18], dt=dt, grippers=grippers,
+                    support_friction=True)
+    under = grippers.held_by(pos) == 1
+    assert np.any(sim.held == 1) == (start == 0.0)  # a later gripper takes hold as it starts
+    sim.step(math.ceil((start + duration + hold) / dt))
+    sim.check()
+    return float((sim.positions()[under] - pos[under])[:, 0].mean())
+
+
 class TestRuns:
+    def test_a_gripper_lets_go(self):
+        kept = stretch_and_let_go(np.inf)
+        assert kept == pytest.approx(0.01, abs=2e-4)  # held: moved with the gripper
+        let_go = stretch_and_let_go(0.05)
+        assert let_go < 0.005  # the stretched sheet pulled its wool back
+        assert stretch_and_let_go(np.inf, start=0.03) == pytest.approx(0.01, abs=2e-4)
+        with pytest.raises(ConfigError, match="let go before the end"):
+            Grippers(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros(1), np.ones(1), np.ones(1),
+                     release=np.array([0.5]))
+
     def test_same_input_same_bits(self):
         a = pull_bar(90, frames=2, duration=0.15)
         b = pull_bar(90, frames=2, duration=0.15)

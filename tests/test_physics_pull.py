@@ -11,6 +11,7 @@ from woolview.physics.pull import (
     RegistrationArrays,
     first_meeting,
     gripper_tracks,
+    in_turn,
     infer_pull,
     load_pull,
     load_registration,
@@ -175,15 +176,16 @@ def test_stopping_before_the_meeting():
     assert pull.grippers[0].duration == 2.0  # the pull given is left as it was
 
 
-def two_pieces_registration():
-    """Two strips pulled off a fleece, one at the top and one at the bottom, whose edge
-    wool moved towards each other: the inferred grippers would cross the fleece and meet."""
+def two_pieces_registration(depth=50):
+    """Two strips ``depth`` px deep pulled off a fleece, one at the top and one at the
+    bottom, whose edge wool moved towards each other: the inferred grippers would cross
+    the fleece and meet."""
     shape = (300, 300)
     before = np.zeros(shape, bool)
     before[30:270, 30:270] = True
     removed = np.zeros(shape, bool)
-    removed[30:80, 60:240] = True
-    removed[220:270, 60:240] = True
+    removed[30:30 + depth, 60:240] = True
+    removed[270 - depth:270, 60:240] = True
     after = before & ~removed
     ys, xs = np.mgrid[35:270:5, 35:270:5]
     b = np.column_stack([xs.ravel(), ys.ravel()]).astype(float)
@@ -210,3 +212,68 @@ def test_inferred_grippers_stop_before_they_meet():
     gap = 4 * np.sqrt(reg.before_mask.sum() / 4000)
     assert region.notes["stopped"]["gap_px"] == pytest.approx(gap, abs=0.05)
     assert first_meeting(region, m_per_px=M_PER_PX, gap_px=gap) is None
+
+
+def test_a_gripper_that_let_go_meets_nothing():
+    pull = head_on()
+    # the second lets go at 0.5 s, its rim then 60 px from the first's: no meeting after
+    data = json.loads(pull.model_dump_json())
+    data["grippers"][1].update(duration=0.5, release=0.5)
+    gone = parse_pull(data)
+    assert gone.grippers[1].release_time == 0.5 and pull.grippers[1].release_time == np.inf
+    assert first_meeting(gone, m_per_px=M_PER_PX, gap_px=30.0) is None
+    data["grippers"][1].update(release=1.0)  # still held when the first comes by at 0.805 s
+    t, _, _ = first_meeting(parse_pull(data), m_per_px=M_PER_PX, gap_px=30.0)
+    assert t == pytest.approx(0.805, abs=1.5e-3)
+    grippers = parse_pull(data).to_grippers(m_per_px=M_PER_PX, dim=2)
+    assert list(grippers.release) == [np.inf, 1.0]
+
+
+def test_release_cannot_come_before_the_move_ends():
+    one = {"position": [10, 10], "direction": [1, 0], "start": 1.0, "duration": 2.0}
+    with pytest.raises(ConfigError, match="let go .*before the end of its move"):
+        parse_pull({**one, "release": 2.5})
+    assert parse_pull({**one, "release": 3.0}).grippers[0].release == 3.0
+
+
+def test_pieces_in_turn():
+    pull = parse_pull([
+        {"position": [100, 50], "direction": [1, 0], "duration": 2.0},
+        {"position": [300, 50], "direction": [-1, 0], "duration": 1.0},
+        {"position": [300, 90], "direction": [-1, 0], "duration": 1.5, "start": 0.5},
+    ])
+    turns = in_turn(pull, [[1, 2], [0]])
+    starts = [g.start for g in turns.grippers]
+    assert starts == pytest.approx([2.0, 0.0, 0.5])  # the piece of 2 and 3 first
+    assert [g.release for g in turns.grippers] == [None, 2.0, 2.0]
+    assert turns.end_time == pytest.approx(4.0)
+    assert turns.notes["order"] == [[2, 3], [1]]
+    assert first_meeting(turns, m_per_px=M_PER_PX) is None
+    assert first_meeting(pull, m_per_px=M_PER_PX) is not None
+    with pytest.raises(ConfigError, match="exactly once"):
+        in_turn(pull, [[0, 1]])
+    with pytest.raises(ConfigError, match="exactly once"):
+        in_turn(pull, [[0, 1], [1, 2]])
+
+
+def test_inferred_pieces_in_turn_need_no_stop():
+    from woolview.physics.correspond import infer_pull_as
+
+    reg = two_pieces_registration()
+    together = infer_pull(reg, m_per_px=M_PER_PX)
+    turns = infer_pull(reg, m_per_px=M_PER_PX, order="in_turn")
+    assert "stopped" in together.notes and "stopped" not in turns.notes
+    assert turns.notes["order"] == [[1], [2]]
+    free = infer_pull(reg, m_per_px=M_PER_PX, min_gap_px=None)
+    for g, f in zip(turns.grippers, free.grippers):  # each piece goes all the way
+        assert g.duration == f.duration and g.position == f.position
+    assert turns.end_time == pytest.approx(sum(g.duration for g in free.grippers))
+    region = infer_pull_as(two_pieces_registration(depth=80), "region", speed=0.1,
+                           m_per_px=M_PER_PX, particles=4000, order="in_turn")
+    assert "stopped" not in region.notes and len(region.notes["order"]) == 2
+    first, second = region.notes["order"]
+    assert len(first) + len(second) == len(region.grippers) and len(first) > 1
+    assert {region.grippers[i - 1].release for i in first} == {region.grippers[first[0] - 1].duration}
+    assert all(region.grippers[i - 1].release is None for i in second)
+    with pytest.raises(ConfigError, match="pull order"):
+        infer_pull(reg, m_per_px=M_PER_PX, order="sideways")

@@ -383,6 +383,8 @@ def fit_material_(
     pull_speed: float = typer.Option(0.1, "--pull-speed", help="gripper speed of the inferred pulls, m/s"),
     pull_model: str = typer.Option("region", "--pull-model", help="region (hold the whole "
                                    "removed piece) | point (one disc per removed region)"),
+    pull_order: str = typer.Option("together", "--pull-order", help="together (pull the "
+                                   "removed pieces at once) | in_turn (one after the other)"),
     hold_time: float = typer.Option(0.1, "--hold-time", help="time simulated after the pull, s"),
     max_substeps: int = typer.Option(
         100_000, "--max-substeps", help="a candidate needing more substeps scores as failed"),
@@ -466,7 +468,7 @@ def fit_material_(
         start=start_material or base.start,
         solver=base.solver.model_copy(update={"hold_time": hold_time}),
         max_substeps=max_substeps, particles=particles, clusters=clusters, pull_speed=pull_speed,
-        pull_model=pull_model)
+        pull_model=pull_model, pull_order=pull_order)
     if restart and work.exists():
         shutil.rmtree(work)
     state = work / "state.json"
@@ -557,7 +559,8 @@ def fit_material_(
             *(["--exclude", exclude] if drop else []), "--fit-params", fit_params,
             "--preset", preset_name, *(["--dense-model", str(dense_model)] if dense_model else []),
             *(["--held-out-models", str(held_out_models)] if held_out_models else []),
-            "--pull-speed", str(pull_speed), "--pull-model", pull_model, "--hold-time", str(hold_time),
+            "--pull-speed", str(pull_speed), "--pull-model", pull_model,
+            "--pull-order", pull_order, "--hold-time", str(hold_time),
             "--max-substeps", str(max_substeps), "--clusters", str(clusters),
             "--sigma0", str(sigma0), "--seed", str(seed),
             *(["--start", str(start)] if start else [])]),

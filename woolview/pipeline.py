@@ -218,7 +218,8 @@ def _physics_stage(pair: ImagePair, correspondences: Matches,
     try:
         out = physics_correspondences(
             pair.before, reg, params=params, particles=pc.particles, device=pc.device,
-            pull_speed=pc.pull_speed, pull_model=pc.pull_model, clusters=pc.clusters, band_px=pc.band_px,
+            pull_speed=pc.pull_speed, pull_model=pc.pull_model, pull_order=pc.pull_order,
+            clusters=pc.clusters, band_px=pc.band_px,
             max_damage=pc.max_damage, min_stretch=pc.min_stretch, gap_px=pc.gap_px,
             spacing_px=pc.spacing_px, anchor_k=pc.anchor_k, max_travel=pc.max_travel,
             weight=pc.weight, seed=config.seed, progress=progress, cancel=cancel)

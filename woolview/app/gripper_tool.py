@@ -17,6 +17,7 @@ of the before view while the mode is on.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from collections.abc import Callable
 
 from PySide6.QtCore import QObject, Qt, Signal
@@ -215,5 +216,5 @@ class GripperTool(QObject):
         radius = float(min(5000.0, max(1.0, round(g.radius * factor))))
         if radius == g.radius:
             radius = g.radius + (1.0 if factor > 1 else -1.0)
-        new = GripperSpec(g.x, g.y, max(1.0, radius), g.dx, g.dy, g.speed, g.start)
+        new = replace(g, radius=max(1.0, radius))
         self.undo.push(EditGripper(self.pull, i, g, new, f"Resize gripper {i + 1}", "radius"))

@@ -55,7 +55,9 @@ class GripperSpec:
     speed : float
         m/s.
     start : float
-        When it starts moving, s.
+        When it takes hold and starts moving, s.
+    hold : float or None
+        How long it keeps hold once its move has ended, s (None: to the end).
     """
 
     x: float
@@ -65,6 +67,7 @@ class GripperSpec:
     dy: float = 0.0
     speed: float = DEFAULT_SPEED
     start: float = 0.0
+    hold: float | None = None
 
     @property
     def distance(self) -> float:
@@ -87,6 +90,10 @@ class GripperSpec:
     def duration(self, m_per_px: float = DEFAULT_M_PER_PX) -> float:
         """How long the pull takes at :attr:`speed`, s."""
         return self.distance * m_per_px / self.speed
+
+    def release(self, m_per_px: float = DEFAULT_M_PER_PX) -> float | None:
+        """When it lets go, s (None: it holds to the end)."""
+        return None if self.hold is None else self.start + self.duration(m_per_px) + self.hold
 
     def moved_to(self, x: float, y: float) -> GripperSpec:
         return replace(self, x=float(x), y=float(y))
@@ -131,7 +138,8 @@ def to_pull_path(specs: list[GripperSpec], *, m_per_px: float = DEFAULT_M_PER_PX
         try:
             grippers.append(Gripper(position=(g.x, g.y), radius=g.radius,
                                     direction=(g.dx, g.dy), speed=g.speed,
-                                    duration=g.duration(m_per_px), start=g.start))
+                                    duration=g.duration(m_per_px), start=g.start,
+                                    release=g.release(m_per_px)))
         except ValidationError as exc:  # out of the pull's bounds
             first = exc.errors()[0]
             where = ".".join(str(x) for x in first["loc"])
@@ -147,9 +155,10 @@ def specs_from_pull(pull: PullPath, *, m_per_px: float = DEFAULT_M_PER_PX) -> li
     out = []
     for g in pull.grippers:
         d = g.distance_m / m_per_px
+        hold = None if g.release is None else max(0.0, g.release - g.start - g.duration)
         out.append(GripperSpec(float(g.position[0]), float(g.position[1]), float(g.radius),
                                float(g.direction[0] * d), float(g.direction[1] * d),
-                               float(g.speed), float(g.start)))
+                               float(g.speed), float(g.start), hold))
     return out
 
 
@@ -166,7 +175,7 @@ def _spec_json(g: GripperSpec, m_per_px: float) -> dict[str, Any]:
     return {"position": [g.x, g.y], "radius": g.radius,
             "direction": [g.dx / n, g.dy / n] if g.aimed else [0.0, 0.0],
             "speed": g.speed, "duration": g.duration(m_per_px) if g.aimed else 0.0,
-            "start": g.start}
+            "start": g.start, "release": g.release(m_per_px) if g.aimed else None}
 
 
 def simulate_ui(specs: list[GripperSpec], source: str, settings: dict[str, Any],
@@ -193,12 +202,17 @@ def _clean_gripper(item: Any, m_per_px: float) -> GripperSpec | None:
         return None
     if any(not lo <= values[k] <= hi for k, (lo, hi) in _LIMITS.items()):  # type: ignore[operator]
         return None
+    release = item.get("release")
+    if release is not None and (_number(release) is None or not 0.0 <= release <= 1200.0):
+        return None
     n = math.hypot(ux, uy)  # type: ignore[arg-type]
     d = values["duration"] * values["speed"] / m_per_px  # type: ignore[operator]
     if n < 1e-9 or d < MIN_PULL_PX:
         ux, uy, d, n = 0.0, 0.0, 0.0, 1.0
+    hold = (None if release is None
+            else max(0.0, release - values["start"] - values["duration"]))  # type: ignore[operator]
     return GripperSpec(x, y, values["radius"], ux / n * d, uy / n * d,  # type: ignore[arg-type,operator]
-                       values["speed"], values["start"])  # type: ignore[arg-type]
+                       values["speed"], values["start"], hold)  # type: ignore[arg-type]
 
 
 SETTING_LIMITS: dict[str, tuple[int, int]] = {"particles": (100, 1_000_000), "frames": (1, 1000)}

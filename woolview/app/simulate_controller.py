@@ -16,6 +16,7 @@ stays as it was.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -364,14 +365,14 @@ class SimulateController(QObject):
     def _radius_edited(self, value: int) -> None:
         i, g = self.pull.selected, self.pull.selected_spec()
         if self.source == "user" and g is not None and g.radius != value:
-            new = GripperSpec(g.x, g.y, float(value), g.dx, g.dy, g.speed, g.start)
+            new = replace(g, radius=float(value))
             self.model.undo.push(EditGripper(self.pull, i, g, new, f"Resize gripper {i + 1}",
                                              "radius"))
 
     def _speed_edited(self, value: float) -> None:
         i, g = self.pull.selected, self.pull.selected_spec()
         if self.source == "user" and g is not None and g.speed != value:
-            new = GripperSpec(g.x, g.y, g.radius, g.dx, g.dy, float(value), g.start)
+            new = replace(g, speed=float(value))
             self.model.undo.push(EditGripper(self.pull, i, g, new, f"Speed of gripper {i + 1}",
                                              "speed"))
 

@@ -221,6 +221,9 @@ class PhysicsConfig(_Stage):
     pull_model: Literal["region", "point"] = Field(
         "region", description="hold the whole removed piece (region) or one disc per removed "
         "region (point)")
+    pull_order: Literal["together", "in_turn"] = Field(
+        "together", description="pull the removed pieces of the inferred pull all at once "
+        "(together) or one after the other, each let go before the next (in_turn)")
     clusters: int = Field(800, ge=1, le=100_000, description="SLIC fibre clusters")
     band_px: float = Field(
         120.0, gt=0.0, le=10_000.0, description="only particles this close to the removed wool are used")

@@ -201,6 +201,7 @@ def grid_update(
     g_start: wp.array(dtype=float),
     g_dur: wp.array(dtype=float),
     g_radius: wp.array(dtype=float),
+    g_release: wp.array(dtype=float),
     n_grippers: int,
     gravity: wp.vec3,
     ground_n: wp.vec3,
@@ -221,6 +222,8 @@ def grid_update(
     xn = grid.lo + wp.vec3(float(i), float(j), float(l)) * grid.dx
     t = float(step[0]) * k.dt
     for g in range(n_grippers):
+        if t < g_start[g] or t >= g_release[g]:
+            continue
         c = _gripper_centre(g, t, g_c0, g_vel, g_start, g_dur)
         if wp.length(wp.vec2(xn[0] - c[0], xn[1] - c[1])) < g_radius[g]:
             vel = _gripper_velocity(g, t, g_vel, g_start, g_dur)
@@ -261,6 +264,10 @@ def g2p(
     g_vel: wp.array(dtype=wp.vec3),
     g_start: wp.array(dtype=float),
     g_dur: wp.array(dtype=float),
+    g_release: wp.array(dtype=float),
+    g_c0: wp.array(dtype=wp.vec3),
+    g_radius: wp.array(dtype=float),
+    n_grippers: int,
     k: Constants,
     grid: GridInfo,
     gv: wp.array3d(dtype=wp.vec3),
@@ -295,8 +302,13 @@ def g2p(
                 lp = lp + lap_w * gd[bi + i, bj + j, bk + l]
     Cn = (4.0 * grid.inv_dx * grid.inv_dx) * B
     h = held[p]
+    t = float(step[0]) * k.dt
     if h >= 0:
-        new_v = _gripper_velocity(h, float(step[0]) * k.dt, g_vel, g_start, g_dur)
+        if t < g_release[h]:
+            new_v = _gripper_velocity(h, t, g_vel, g_start, g_dur)
+        else:
+            h = -1
+            held[p] = -1  # let go: free from the next substep, damage included
     xn = x[p] + k.dt * new_v
     if ground_on != 0:
         # the grid stops wool a fraction of a cell early or late; no particle may
@@ -320,6 +332,17 @@ def g2p(
     xn = wp.vec3(wp.clamp(xn[0], grid.lo[0] + grid.dx, hi[0] - grid.dx),
                  wp.clamp(xn[1], grid.lo[1] + grid.dx, hi[1] - grid.dx),
                  wp.clamp(xn[2], grid.lo[2] + grid.dx, hi[2] - grid.dx))
+    if h < 0:
+        # a gripper that starts later takes hold of the wool under it as it starts;
+        # t_next is the time the next substep's grid update computes
+        t_next = float(step[0] + 1) * k.dt
+        best = float(1.0e30)
+        for g in range(n_grippers):
+            if g_start[g] > t and g_start[g] <= t_next:
+                dist = wp.length(wp.vec2(xn[0] - g_c0[g][0], xn[1] - g_c0[g][1]))
+                if dist < g_radius[g] and dist < best:
+                    best = dist
+                    held[p] = g
     x[p] = xn
     v[p] = new_v
     C[p] = Cn

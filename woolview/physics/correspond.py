@@ -25,7 +25,7 @@ import time
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -36,8 +36,10 @@ from .body import DEFAULT_MM_PER_PX, build_body
 from .material import SimulationParams, load_params, parse_params
 from .pull import (
     DEFAULT_GAP_PX,
+    PULL_ORDERS,
     PullPath,
     RegistrationArrays,
+    in_turn,
     infer_pull,
     stop_before_meeting,
     two_cells_px,
@@ -103,6 +105,7 @@ def region_pull(
     max_radius_px: float = 80.0,
     m_per_px: float = DEFAULT_MM_PER_PX / 1000.0,
     min_gap_px: float | None = DEFAULT_GAP_PX,
+    order: Literal["together", "in_turn"] = "together",
 ) -> PullPath:
     """A pull that holds the whole removed piece, not one disc of it.
 
@@ -114,9 +117,11 @@ def region_pull(
     ``inset_px`` inside it, deepest first, until its core is covered or
     ``max_grippers`` are placed (shared out by area); they all move the way and the
     distance ``infer_pull`` infers for the region, so the piece is lifted off as one
-    and the wool between the discs and the kept fleece stretches and tears. Where
-    the discs of two regions would come within ``min_gap_px`` of each other, the
-    pull stops just before (:func:`~woolview.physics.pull.stop_before_meeting`).
+    and the wool between the discs and the kept fleece stretches and tears. With
+    ``order="in_turn"`` the pieces are pulled one after the other, largest first
+    (:func:`~woolview.physics.pull.in_turn`). Where the discs of two regions would
+    come within ``min_gap_px`` of each other, the pull stops just before
+    (:func:`~woolview.physics.pull.stop_before_meeting`).
 
     Returns
     -------
@@ -128,6 +133,8 @@ def region_pull(
 
     from .pull import Gripper
 
+    if order not in PULL_ORDERS:
+        raise ConfigError(f"unknown pull order {order!r}; choose one of {', '.join(PULL_ORDERS)}")
     point = infer_pull(registration, max_grippers=max_regions, speed=speed, m_per_px=m_per_px,
                        min_gap_px=None)
     removed = registration.removed & registration.before_mask
@@ -135,9 +142,10 @@ def region_pull(
     regions = [int(labels[int(g.position[1]), int(g.position[0])]) for g in point.grippers]
     areas = np.array([np.count_nonzero(labels == r) for r in regions], np.float64)
     budget = np.maximum(1, np.floor(max_grippers * areas / areas.sum())).astype(int)
-    grippers, notes = [], []
+    grippers, notes, groups = [], [], []
     for g, region, n_max, note in zip(point.grippers, regions, budget,
                                       point.notes.get("grippers", [{}] * len(regions))):
+        first = len(grippers)
         ys, xs = np.nonzero(labels == region)
         oy, ox = int(ys.min()), int(xs.min())
         mask = labels[oy:int(ys.max()) + 1, ox:int(xs.max()) + 1] == region
@@ -146,6 +154,7 @@ def region_pull(
         if not core.any():  # too thin to hold inside: the one disc infer_pull chose
             grippers.append(g)
             notes.append({**note, "discs": 1, "core_covered": None})
+            groups.append([first])
             continue
         free = core.copy()
         placed = 0
@@ -165,17 +174,24 @@ def region_pull(
             free[y0:y1, x0:x1] &= (xx - x) ** 2 + (yy - y) ** 2 > (1.6 * r) ** 2
         notes.append({**note, "discs": placed,
                       "core_covered": round(1.0 - float(free.sum()) / max(total, 1), 3)})
+        groups.append(list(range(first, len(grippers))))
     pull = PullPath(grippers=grippers[:16], source="inferred",
                     notes={"model": "region", "grippers": notes})
+    groups = [[i for i in grp if i < 16] for grp in groups]
+    groups = [grp for grp in groups if grp]
+    if order == "in_turn" and len(groups) > 1:
+        pull = in_turn(pull, groups)
     if min_gap_px is None:
         return pull
     return stop_before_meeting(pull, m_per_px=m_per_px, gap_px=min_gap_px)
 
 
 def infer_pull_as(registration: RegistrationArrays, model: str, *, speed: float,
-                  m_per_px: float, particles: int | None = None) -> PullPath:
+                  m_per_px: float, particles: int | None = None,
+                  order: str = "together") -> PullPath:
     """The pull of a registration by the named model: ``"region"`` (:func:`region_pull`)
-    or ``"point"`` (:func:`~woolview.physics.pull.infer_pull`).
+    or ``"point"`` (:func:`~woolview.physics.pull.infer_pull`), its pieces pulled
+    ``order`` (``"together"`` or ``"in_turn"``).
 
     With ``particles`` (how many the fleece will be sampled with), no disc of a region
     pull is smaller than the particle spacing, so that each holds wool, and no two
@@ -187,9 +203,10 @@ def infer_pull_as(registration: RegistrationArrays, model: str, *, speed: float,
         min_r = max(min_r, gap / 4.0)
     if model == "region":
         return region_pull(registration, speed=speed, m_per_px=m_per_px, min_radius_px=min_r,
-                           min_gap_px=gap)
+                           min_gap_px=gap, order=order)
     if model == "point":
-        return infer_pull(registration, speed=speed, m_per_px=m_per_px, min_gap_px=gap)
+        return infer_pull(registration, speed=speed, m_per_px=m_per_px, min_gap_px=gap,
+                          order=order)
     raise ConfigError(f"unknown pull model {model!r}; choose region or point")
 
 
@@ -257,6 +274,7 @@ def physics_correspondences(
     pull: PullPath | None = None,
     pull_speed: float = 0.3,
     pull_model: str = "region",
+    pull_order: str = "together",
     clusters: int = 800,
     mm_per_px: float = DEFAULT_MM_PER_PX,
     band_px: float = 120.0,
@@ -290,6 +308,8 @@ def physics_correspondences(
     pull_model : {"region", "point"}
         How the pull is inferred: :func:`region_pull` (the whole removed piece is
         held) or :func:`~woolview.physics.pull.infer_pull` (one disc per region).
+    pull_order : {"together", "in_turn"}
+        The inferred pull takes the removed pieces all at once or one after the other.
     clusters : int
         SLIC fibre clusters.
     mm_per_px : float
@@ -341,7 +361,8 @@ def physics_correspondences(
     if not removed.any():
         raise EmptyMaskError("the registration removed no wool: no tear to simulate")
     the_pull = pull or infer_pull_as(reg, pull_model, speed=pull_speed,
-                                     m_per_px=mm_per_px / 1000.0, particles=particles)
+                                     m_per_px=mm_per_px / 1000.0, particles=particles,
+                                     order=pull_order)
     check_cancel(cancel)
     body = build_body(before, reg.before_mask, particles=particles, n_clusters=clusters,
                       mm_per_px=mm_per_px, seed=seed)

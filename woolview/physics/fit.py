@@ -50,7 +50,7 @@ from ..executor import Executor, SerialExecutor, current_cancel, failure_message
 from .body import DEFAULT_MM_PER_PX, build_body
 from .material import MaterialParams, SimulationParams, SolverSettings
 from .mpm import SimulationError
-from .pull import PullPath, RegistrationArrays, parse_pull
+from .pull import PullPath, RegistrationArrays, first_meeting, parse_pull, two_cells_px
 
 __all__ = [
     "DEFAULT_SPACE", "FitCase", "FitError", "FitResult", "FitSettings", "PENALTY", "ParamRange",
@@ -187,6 +187,9 @@ class FitSettings(BaseModel):
     pull_model: Literal["region", "point"] = Field(
         "region", description="inferred pull: hold the whole removed piece (region) or one "
         "disc per removed region (point, infer_pull)")
+    pull_order: Literal["together", "in_turn"] = Field(
+        "together", description="inferred pull: the removed pieces all at once or one after "
+        "the other")
     corr_weight: float = Field(1.0, ge=0.0, le=1e3, description="weight of E_corr")
     pixel_weight: float = Field(1.0, ge=0.0, le=1e3, description="weight of E_pixel")
     corr_band_px: float = Field(
@@ -322,7 +325,17 @@ def prepare_case(
     from .correspond import infer_pull_as
 
     the_pull = pull or infer_pull_as(reg, s.pull_model, speed=s.pull_speed,
-                                     m_per_px=s.mm_per_px / 1000.0, particles=s.particles)
+                                     m_per_px=s.mm_per_px / 1000.0, particles=s.particles,
+                                     order=s.pull_order)
+    if pull is not None:  # an inferred pull is stopped before its grippers meet
+        cell_px = 0.5 * two_cells_px(reg.before_mask.sum(), s.particles)
+        meeting = first_meeting(pull, m_per_px=s.mm_per_px / 1000.0, gap_px=cell_px)
+        if meeting is not None:
+            t_meet, i, j = meeting
+            raise ConfigError(
+                f"{name}: grippers {i + 1} and {j + 1} of the pull come within one simulation "
+                f"cell ({cell_px:.0f} px at {s.particles} particles) of each other at t = "
+                f"{t_meet:.2f} s; every candidate would fail: stop them earlier or move them apart")
     dist = ndimage.distance_transform_edt(~removed) if removed.any() else np.full(removed.shape, np.inf)
     h, w = removed.shape
     bx = np.clip(np.round(reg.before_xy[:, 0]).astype(int), 0, w - 1)

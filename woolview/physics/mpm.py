@@ -67,10 +67,12 @@ class Ground:
 class Grippers:
     """Kinematic colliders in metres: discs (2D) or vertical cylinders (3D).
 
-    Gripper ``k`` sits at ``centres[k]`` until ``start[k]``, moves with
-    ``velocities[k]`` for ``duration[k]`` seconds, then stays.  Grid nodes within
-    ``radius[k]`` take its velocity (a sticky collider), and particles inside it
-    at rest are held: they move with it and take no damage.
+    Gripper ``k`` takes hold at ``centres[k]`` at ``start[k]``, moves with
+    ``velocities[k]`` for ``duration[k]`` seconds, then stays until it lets go at
+    ``release[k]``.  While it holds, grid nodes within ``radius[k]`` take its
+    velocity (a sticky collider), and the particles inside it as it takes hold
+    are held: they move with it and take no damage.  Before it starts and after it
+    has let go it is not there: the nodes and the wool under it are free.
 
     Attributes
     ----------
@@ -78,6 +80,9 @@ class Grippers:
         Start positions (m) and velocities (m/s); in 3D only x and y are used.
     start, duration, radius : (G,) float
         Seconds, seconds, metres.
+    release : (G,) float, optional
+        When each gripper lets go, s, no earlier than the end of its move; default
+        infinity (it holds to the end).
     """
 
     centres: np.ndarray
@@ -85,6 +90,7 @@ class Grippers:
     start: np.ndarray
     duration: np.ndarray
     radius: np.ndarray
+    release: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         c = np.asarray(self.centres, float)
@@ -101,6 +107,13 @@ class Grippers:
             raise ConfigError("gripper radius must be positive")
         if np.any(np.asarray(self.duration) < 0) or np.any(np.asarray(self.start) < 0):
             raise ConfigError("gripper start and duration must not be negative")
+        rel = np.full(g, np.inf) if self.release is None else np.asarray(self.release, float)
+        if rel.shape != (g,):
+            raise ConfigError(f"gripper release must have shape ({g},)")
+        ends = np.asarray(self.start, float) + np.asarray(self.duration, float)
+        if np.any(np.isnan(rel)) or np.any(rel < ends - 1e-9):
+            raise ConfigError("a gripper cannot let go before the end of its move")
+        object.__setattr__(self, "release", rel)  # frozen
 
     def __len__(self) -> int:
         return len(self.centres)
@@ -247,6 +260,10 @@ class MPMSolver:
             np.zeros((0, dim)), np.zeros((0, dim)), np.zeros(0), np.zeros(0), np.zeros(0)
         )
         self.held = self.grippers.held_by(pos)
+        # grippers that start later take hold then, of the wool under them then (g2p)
+        later = np.asarray(self.grippers.start, float) > 0.0
+        if later.any():
+            self.held[(self.held >= 0) & later[np.maximum(self.held, 0)]] = -1
         self.steps = 0
         self._graphs: dict[int, object] = {}
         self._wp = wp
@@ -295,6 +312,8 @@ class MPMSolver:
         self.g_start = wp.array(_padded(g.start, pad), dtype=float, device=dev)
         self.g_dur = wp.array(_padded(g.duration, pad), dtype=float, device=dev)
         self.g_radius = wp.array(_padded(g.radius, pad), dtype=float, device=dev)
+        # float32 has no trouble with inf: "holds to the end" compares as never released
+        self.g_release = wp.array(_padded(g.release, pad), dtype=float, device=dev)
 
         mu = material.shear_modulus
         k = K.Constants()
@@ -362,12 +381,12 @@ class MPMSolver:
         gn, goff, gon = self._ground
         wp.launch(K.grid_update, dim=self.shape, device=self.device, inputs=[
             self.gsum, self.step_wp, self._k, self._gi, self.g_c0, self.g_vel, self.g_start,
-            self.g_dur, self.g_radius, len(self.grippers), self._gravity, gn, goff, gon,
-            self.gv, self.gd])
+            self.g_dur, self.g_radius, self.g_release, len(self.grippers), self._gravity, gn,
+            goff, gon, self.gv, self.gd])
         wp.launch(K.g2p, dim=n, device=self.device, inputs=[
             self.x, self.v, self.C, self.F, self.lap, self.held_wp, self.step_wp, self.g_vel,
-            self.g_start, self.g_dur, self._k, self._gi, self.gv, self.gd, gn, goff, gon,
-            self.flag])
+            self.g_start, self.g_dur, self.g_release, self.g_c0, self.g_radius,
+            len(self.grippers), self._k, self._gi, self.gv, self.gd, gn, goff, gon, self.flag])
         wp.launch(K.advance_step, dim=1, device=self.device, inputs=[self.step_wp])
 
     def prepare(self, count: int | None = None) -> None:

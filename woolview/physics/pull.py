@@ -10,10 +10,13 @@ Pull JSON::
 
     {"grippers": [{"position": [1800, 520], "radius": 40,
                    "direction": [1, 0], "speed": 0.1, "duration": 2.0,
-                   "start": 0.0}]}
+                   "start": 0.0, "release": null}]}
 
 ``position`` and ``radius`` in pixels, ``direction`` in image axes (y down, any
-length), ``speed`` in m/s, ``duration`` and ``start`` in seconds.
+length), ``speed`` in m/s, ``duration``, ``start`` and ``release`` in seconds
+(a gripper takes hold of the wool under it at ``start``; ``release``: when it lets
+go, no earlier than the end of its move; left out or null, it holds to the end of
+the simulation).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from scipy import ndimage
 
 from ..core.errors import ConfigError, EmptyMaskError
@@ -41,7 +44,9 @@ class Gripper(BaseModel):
     direction: tuple[float, float] = Field(description="pull direction (dx, dy), image axes")
     speed: float = Field(0.1, gt=0.0, le=10.0, description="pull speed, m/s")
     duration: float = Field(1.0, gt=0.0, le=600.0, description="time the gripper moves, s")
-    start: float = Field(0.0, ge=0.0, le=600.0, description="time it starts moving, s")
+    start: float = Field(0.0, ge=0.0, le=600.0, description="time it takes hold and starts moving, s")
+    release: float | None = Field(
+        None, ge=0.0, le=1200.0, description="time it lets go, s (None: it holds to the end)")
 
     @field_validator("direction")
     @classmethod
@@ -57,6 +62,18 @@ class Gripper(BaseModel):
         if not all(np.isfinite(v)):
             raise ValueError("gripper position must be finite")
         return v
+
+    @model_validator(mode="after")
+    def _release_after_move(self) -> "Gripper":
+        if self.release is not None and self.release < self.start + self.duration - 1e-9:
+            raise ValueError(f"a gripper cannot let go (release {self.release:g} s) before the "
+                             f"end of its move ({self.start + self.duration:g} s)")
+        return self
+
+    @property
+    def release_time(self) -> float:
+        """When it lets go, s (infinity: never)."""
+        return np.inf if self.release is None else float(self.release)
 
     @property
     def distance_m(self) -> float:
@@ -107,6 +124,7 @@ class PullPath(BaseModel):
             start=np.array([g.start for g in self.grippers], np.float64),
             duration=np.array([g.duration for g in self.grippers], np.float64),
             radius=np.array([g.radius for g in self.grippers], np.float64) * m_per_px,
+            release=np.array([g.release_time for g in self.grippers], np.float64),
         )
 
     def end_positions_px(self, *, m_per_px: float) -> np.ndarray:
@@ -139,7 +157,8 @@ def first_meeting(pull: PullPath, *, m_per_px: float, gap_px: float = 0.0,
     Two discs that come that close crush the wool between them, which no material
     survives: the explicit solver blows up. Discs that start closer (one removed piece
     held by several) and keep their distance do not count; they meet only when
-    their gap shrinks below both ``gap_px`` and its start.
+    their gap shrinks below both ``gap_px`` and its start. A gripper meets nothing
+    before it takes hold (``start``) or after it has let go (``release``).
 
     Parameters
     ----------
@@ -164,7 +183,9 @@ def first_meeting(pull: PullPath, *, m_per_px: float, gap_px: float = 0.0,
     gap = np.linalg.norm(tracks[:, :, None] - tracks[:, None, :], axis=-1) - (r[:, None] + r)
     limit = np.minimum(gap[0], gap_px) - 0.5
     iu = np.triu_indices(g, 1)
-    close = gap[:, iu[0], iu[1]] < limit[iu]
+    holding = ((times[:, None] >= np.array([gr.start for gr in pull.grippers]))
+               & (times[:, None] < np.array([gr.release_time for gr in pull.grippers])))
+    close = (gap[:, iu[0], iu[1]] < limit[iu]) & holding[:, iu[0]] & holding[:, iu[1]]
     hit = np.nonzero(close.any(axis=1))[0]
     if len(hit) == 0:
         return None
@@ -193,6 +214,43 @@ def stop_before_meeting(pull: PullPath, *, m_per_px: float, gap_px: float) -> Pu
                 for gr in pull.grippers]
     notes = {**pull.notes, "stopped": {"time_s": round(t_stop, 4), "grippers": [i + 1, j + 1],
                                        "gap_px": round(float(gap_px), 1)}}
+    return pull.model_copy(update={"grippers": grippers, "notes": notes})
+
+
+PULL_ORDERS = ("together", "in_turn")
+"""How an inferred pull takes the removed pieces: all at once, or one after the other."""
+
+
+def in_turn(pull: PullPath, groups: list[list[int]]) -> PullPath:
+    """``pull`` with its pieces taken one after the other, as a handler takes them.
+
+    Each group (the 0-based indices of the grippers holding one piece) starts when
+    the previous group's last move ends, its grippers keeping their start times
+    relative to one another, and lets go at the end of its own last move, so that
+    it is gone before the next piece is pulled; the last group holds to the end.
+    A group takes hold of its wool when its turn comes, where that wool lies then.
+    ``notes["order"]`` records the groups in order (1-based).
+
+    Raises
+    ------
+    ConfigError
+        ``groups`` does not name every gripper exactly once.
+    """
+    flat = sorted(i for grp in groups for i in grp)
+    if flat != list(range(len(pull.grippers))) or any(len(grp) == 0 for grp in groups):
+        raise ConfigError(f"the pull's groups {groups} must name each of its "
+                          f"{len(pull.grippers)} grippers exactly once")
+    grippers = list(pull.grippers)
+    t = 0.0
+    for k, grp in enumerate(groups):
+        first = min(pull.grippers[i].start for i in grp)
+        end = t + max(pull.grippers[i].start - first + pull.grippers[i].duration for i in grp)
+        for i in grp:
+            g = pull.grippers[i]
+            grippers[i] = Gripper(**{**g.model_dump(), "start": t + g.start - first,
+                                     "release": end if k < len(groups) - 1 else None})
+        t = end
+    notes = {**pull.notes, "order": [[i + 1 for i in grp] for grp in groups]}
     return pull.model_copy(update={"grippers": grippers, "notes": notes})
 
 
@@ -310,6 +368,7 @@ def infer_pull(
     min_matches: int = 5,
     m_per_px: float = 0.00054,
     min_gap_px: float | None = DEFAULT_GAP_PX,
+    order: Literal["together", "in_turn"] = "together",
 ) -> PullPath:
     """Infer the pull from a registration (thesis 6.2).
 
@@ -322,9 +381,10 @@ def infer_pull(
     from the kept wool's centroid to the region's, and ``notes`` says so.  The
     gripper travels the region's length along that direction plus ``band_px``: the
     piece clears the place it lay in (the after photo cannot say how far it went,
-    only that it left). Where two grippers' paths would bring them within
-    ``min_gap_px`` of each other, the whole pull stops just before
-    (:func:`stop_before_meeting`).
+    only that it left). With ``order="in_turn"`` the regions are pulled one after
+    the other, largest first (:func:`in_turn`). Where two grippers' paths would
+    bring them within ``min_gap_px`` of each other, the whole pull stops just
+    before (:func:`stop_before_meeting`).
 
     Parameters
     ----------
@@ -341,23 +401,27 @@ def infer_pull(
     min_gap_px : float or None
         Closest the grippers' rims may come, px (about two simulation cells; None:
         not checked).
+    order : {"together", "in_turn"}
+        Pull the regions all at once or one after the other (:data:`PULL_ORDERS`).
 
     Returns
     -------
     PullPath
-        With ``source="inferred"`` and per-gripper ``notes``; ``notes["stopped"]``
-        where the pull was stopped early.
+        With ``source="inferred"`` and per-gripper ``notes``; ``notes["order"]``
+        for a pull in turn, ``notes["stopped"]`` where the pull was stopped early.
     """
+    if order not in PULL_ORDERS:
+        raise ConfigError(f"unknown pull order {order!r}; choose one of {', '.join(PULL_ORDERS)}")
     reg = registration
     removed = reg.removed & reg.before_mask
     if not removed.any():
         raise EmptyMaskError("the registration removed no wool: no pull to infer; give a pull file")
     labels, count = ndimage.label(removed)
     areas = np.bincount(labels.ravel(), minlength=count + 1)[1:]
-    order = np.argsort(areas)[::-1]
+    ranked = np.argsort(areas)[::-1]
     min_area = min_area_fraction * max(int(reg.before_mask.sum()), 1)
-    order = [i for i in order[:max_grippers] if areas[i] >= min_area]
-    if not order:
+    ranked = [i for i in ranked[:max_grippers] if areas[i] >= min_area]
+    if not ranked:
         raise EmptyMaskError("the removed regions are too small to infer a pull; give a pull file")
     h, w = removed.shape
     kept = reg.before_mask & ~removed
@@ -365,7 +429,7 @@ def infer_pull(
     bx = np.clip(np.round(reg.before_xy[:, 0]).astype(int), 0, w - 1)
     by = np.clip(np.round(reg.before_xy[:, 1]).astype(int), 0, h - 1)
     grippers, notes = [], []
-    for idx in order:
+    for idx in ranked:
         region = labels == idx + 1
         depth = ndimage.distance_transform_edt(region)
         cy, cx = np.unravel_index(int(np.argmax(depth)), depth.shape)
@@ -391,6 +455,8 @@ def infer_pull(
         notes.append({"direction_from": how, "edge_matches": int(len(disp)),
                       "region_area_px": int(areas[idx]), "distance_px": round(distance_px, 1)})
     pull = PullPath(grippers=grippers, source="inferred", notes={"grippers": notes})
+    if order == "in_turn" and len(grippers) > 1:
+        pull = in_turn(pull, [[i] for i in range(len(grippers))])
     if min_gap_px is None:
         return pull
     return stop_before_meeting(pull, m_per_px=m_per_px, gap_px=min_gap_px)
