@@ -149,6 +149,13 @@ def test_bad_input_is_a_clear_error(pair_files, tmp_path):
                              {**g, "position": [300, 120], "direction": [-1, 0]}]}
     with pytest.raises(ConfigError, match="grippers 1 and 2 come within one simulation cell"):
         run_simulation(b, a, tmp_path / "x", pull=crossing, **kw)
+    # the same two in turn: the first lets go before the second takes hold
+    turns = {"grippers": [{**g, "position": [200, 120], "release": g["duration"]},
+                          {**g, "position": [300, 120], "direction": [-1, 0],
+                           "start": g["duration"]}]}
+    res = run_simulation(b, a, tmp_path / "turns", pull=turns, **{**kw, "frames": 1})
+    assert res["report"]["simulation"]["simulated_seconds"] == pytest.approx(
+        2 * g["duration"] + FAST["solver"]["hold_time"])
     with pytest.raises(ConfigError, match="needs a registration"):
         run_simulation(b, a, tmp_path / "x", pull="auto", **kw)
     with pytest.raises(SimulationError, match="became unstable"):

@@ -302,6 +302,8 @@ def simulate(
     device: str = typer.Option("cpu", help="cpu | cuda | cuda:N"),
     params: Optional[Path] = typer.Option(None, "--params", help="material parameters JSON"),
     pull: str = typer.Option("auto", help="auto (inferred from a registration) or a pull JSON"),
+    pull_order: str = typer.Option("together", "--pull-order", help="with --pull auto: together "
+                                   "(the removed pieces at once) | in_turn (one after the other)"),
     frames: int = typer.Option(20, help="frames recorded after the rest state"),
     registration: Optional[Path] = typer.Option(
         None, help="a `woolview register` output folder for --pull auto (default: the pair is "
@@ -333,7 +335,8 @@ def simulate(
         with _StageProgress(enabled=not quiet) as bar:
             res = run_simulation(
                 before, after, out, particles=particles, device=device, params=params,
-                pull=pull if pull == "auto" else Path(pull), frames=frames, dim=dim, mesh=mesh,
+                pull=pull if pull == "auto" else Path(pull), pull_order=pull_order,
+                frames=frames, dim=dim, mesh=mesh,
                 mm_per_px=mm_per_px, registration=reg, seed=seed, progress=bar)
     rep = res["report"]
     sim = rep["simulation"]

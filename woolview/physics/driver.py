@@ -391,13 +391,13 @@ def _resolve_registration(registration: Any) -> RegistrationArrays | None:
 
 
 def _resolve_pull(pull: Any, registration: RegistrationArrays | None, m_per_px: float,
-                  particles: int) -> PullPath:
+                  particles: int, order: str = "together") -> PullPath:
     if isinstance(pull, str) and pull == "auto":
         if registration is None:
             raise ConfigError("--pull auto needs a registration (registration.npz or matches); "
                               "give one, or a pull file")
         gap = max(DEFAULT_GAP_PX, two_cells_px(registration.before_mask.sum(), particles))
-        return infer_pull(registration, m_per_px=m_per_px, min_gap_px=gap)
+        return infer_pull(registration, m_per_px=m_per_px, min_gap_px=gap, order=order)
     if isinstance(pull, (str, Path)):
         return load_pull(pull)
     return parse_pull(pull)
@@ -475,6 +475,7 @@ def run_simulation(
     device: str = "cpu",
     params: SimulationParams | MaterialParams | dict | str | Path | None = None,
     pull: PullPath | dict | str | Path = "auto",
+    pull_order: str = "together",
     frames: int = 20,
     dim: int = 2,
     thickness: float = 0.04,
@@ -505,6 +506,8 @@ def run_simulation(
         See :func:`~woolview.physics.material.load_params`.
     pull : "auto", PullPath, dict or JSON path
         ``"auto"`` infers it from ``registration`` (thesis 6.2).
+    pull_order : {"together", "in_turn"}
+        ``"auto"``: pull the removed pieces all at once or one after the other.
     frames : int
         Recorded frames after the rest state.
     dim : {2, 3}
@@ -561,7 +564,7 @@ def run_simulation(
     after_mask = reg.after_mask if reg is not None else segment_fleece(pair.after)
     report(progress, "scene", 0.2)
     m_per_px = mm_per_px / 1000.0
-    the_pull = _resolve_pull(pull, reg, m_per_px, particles)
+    the_pull = _resolve_pull(pull, reg, m_per_px, particles, pull_order)
     the_pull.check_inside(pair.shape)
     check_cancel(cancel)
     scan = None
