@@ -235,6 +235,24 @@ def check(device: str) -> None:
     same = np.array_equal(out[0][2], out[2][2]) and np.array_equal(out[0][3], out[2][3])
     print(f"check on {device}: fibres +45 -> crack {out[0][1]:.1f} deg, fibres -45 -> crack "
           f"{out[1][1]:.1f} deg; repeated run identical: {same}")
+    moved = {}
+    for name, start, release in (("held", 0.0, np.inf), ("let go", 0.0, 0.05),
+                                 ("taking hold later", 0.03, np.inf)):
+        grippers = Grippers(np.array([[0.07, 0.09], [0.27, 0.09]]), np.array([[0.0, 0.0], [speed, 0.0]]),
+                            np.array([0.0, start]), np.full(2, 0.05), np.full(2, 0.02),
+                            release=np.array([np.inf, release]))
+        dt = stable_dt(material, dx=2 * s, plane_stress=True, pull_speed=speed)
+        sim = MPMSolver(pos, np.full(len(pos), s * s * THICKNESS), np.tile([1.0, 0.0], (len(pos), 1)),
+                        material, dx=2 * s, lo=[0.0, 0.0], hi=[0.5, 0.18], dt=dt, grippers=grippers,
+                        support_friction=True, device=device)
+        under = grippers.held_by(pos) == 1
+        per = math.ceil((start + 0.15) / dt / 4)
+        for _ in range(4):
+            sim.step(per)
+        sim.check()
+        moved[name] = 1000.0 * float((sim.positions()[under] - pos[under])[:, 0].mean())
+    print(f"check on {device}: wool under a gripper pulled 10 mm moved "
+          + ", ".join(f"{v:.2f} mm {k}" for k, v in moved.items()))
 
 
 def main() -> None:

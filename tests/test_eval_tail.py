@@ -54,3 +54,29 @@ def test_per_pair_table_flags_pairs_worse_than_the_reference():
     assert "| new | 2 (0) |" in md
     header, first = results_csv(ev).splitlines()[:2]
     assert "far_median_px" in header.split(",")
+
+
+def test_shortfall_splits_errors_along_and_across_the_true_displacement():
+    from woolview.eval.markers_error import shortfall
+    from woolview.eval.runner import shortfall_markdown
+
+    b = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    a = np.array([[100.0, 0.0], [0.0, 50.0], [40.0, 0.0], [5.0, 0.0]])
+    # 40 px short; 20 px short and 5 across; 3 px sideways; not moved (left out)
+    p = np.array([[60.0, 0.0], [5.0, 30.0], [40.0, 3.0], [0.0, 0.0]])
+    err = np.linalg.norm(p - a, axis=1)
+    me = MarkerErrors(b, a, p, err, np.linalg.norm(a - b, axis=1), np.zeros(0, bool),
+                      np.zeros(0, bool))
+    s = shortfall([me])
+    assert s["n"] == 3 and s["miss_n"] == 2
+    assert s["along_median_px"] == pytest.approx(-20.0)
+    assert s["across_median_px"] == pytest.approx(3.0)
+    assert s["reach_median"] == pytest.approx(0.6)  # 0.6, 0.6, 1.0
+    assert s["miss_along_median_px"] == pytest.approx(-30.0)
+    assert s["miss_short_fraction"] == 1.0
+    none = shortfall([])
+    assert none["n"] == 0 and np.isnan(none["miss_short_fraction"])
+    ev = Evaluation(["m"], [PairRun("f/00", "m", True, 1.0, markers=me)], {}, {})
+    md = "\n".join(shortfall_markdown(ev))
+    assert "| m | 3 | -20.0 | 3.0 | 0.60 | 2 | -30.0 |" in md and "| 100% |" in md
+    assert "Where the moved markers' errors point" in summary_markdown(ev)

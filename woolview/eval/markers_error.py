@@ -151,6 +151,57 @@ def confidence_split(errors: list[MarkerErrors], low: float, *, moved_only: bool
     return out
 
 
+MISS_PX = 15.0
+"""A moved marker whose error exceeds this is a "miss" for :func:`shortfall`."""
+
+
+def shortfall(errors: list[MarkerErrors], *, miss_px: float = MISS_PX) -> dict[str, float]:
+    """How the moved markers' errors lie against their true displacement.
+
+    The error ``map(b) - a`` of each moved marker is split into its part along the
+    true displacement ``a - b`` (negative: the map fell short of where the wool went)
+    and across it. A registration that follows its correspondences but has none
+    where the wool was dragged farthest falls short there.
+
+    Returns
+    -------
+    dict
+        ``n``, ``along_median_px`` and ``across_median_px`` (median of the signed
+        along part and of the unsigned across part), ``reach_median`` (median of the
+        predicted displacement along the true one over the true length, 1: all the
+        way); the same for the misses (error > ``miss_px``) with ``miss_`` in front,
+        and ``miss_short_fraction``, the share of misses that fell short by more than
+        they went sideways. NaN where no marker qualifies.
+    """
+    parts = [(e.before_xy[e.moved], e.after_xy[e.moved], e.predicted[e.moved], e.error[e.moved])
+             for e in errors]
+    if parts:
+        b, a, p, err = (np.concatenate([x[i] for x in parts]) for i in range(4))
+    else:
+        b = a = p = np.empty((0, 2))
+        err = np.empty(0)
+    ok = np.isfinite(err)
+    b, a, p, err = b[ok], a[ok], p[ok], err[ok]
+    true = a - b
+    length = np.linalg.norm(true, axis=1)
+    u = true / np.maximum(length, 1e-9)[:, None]
+    e = p - a
+    along = (e * u).sum(axis=1)
+    across = np.abs(e[:, 0] * u[:, 1] - e[:, 1] * u[:, 0])
+    reach = ((p - b) * u).sum(axis=1) / np.maximum(length, 1e-9)
+    nan = float("nan")
+    out: dict[str, float] = {}
+    for prefix, sel in (("", np.ones(len(err), bool)), ("miss_", err > miss_px)):
+        out[f"{prefix}n"] = int(sel.sum())
+        out[f"{prefix}along_median_px"] = float(np.median(along[sel])) if sel.any() else nan
+        out[f"{prefix}across_median_px"] = float(np.median(across[sel])) if sel.any() else nan
+        out[f"{prefix}reach_median"] = float(np.median(reach[sel])) if sel.any() else nan
+    miss = err > miss_px
+    out["miss_short_fraction"] = (float(np.mean((-along[miss]) > across[miss]))
+                                  if miss.any() else nan)
+    return out
+
+
 def summarise(errors: list[MarkerErrors]) -> dict[str, float]:
     """Pooled statistics over the markers of several pairs, px and mm.
 

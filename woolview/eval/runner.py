@@ -26,10 +26,12 @@ from . import bootstrap
 from .markers_error import (
     EDGE_BAND_PX,
     FAR_MOVED_PX,
+    MISS_PX,
     MOVED_PX,
     MarkerErrors,
     confidence_split,
     marker_errors,
+    shortfall,
     summarise,
 )
 from .methods import MaskCache, run_method, validate_spec
@@ -419,6 +421,42 @@ def confidence_markdown(evaluation: Evaluation, low: float | None = None) -> lis
     return lines
 
 
+def shortfall_markdown(evaluation: Evaluation) -> list[str]:
+    """Lines on how the moved markers' errors lie along and across their true
+    displacement (:func:`~woolview.eval.markers_error.shortfall`), per method."""
+    rows = []
+    for m in evaluation.methods:
+        errs = [r.markers for r in evaluation.by_method(m) if r.ok and r.markers is not None]
+        s = shortfall(errs)
+        if not s["n"]:
+            continue
+        rows.append(
+            f"| {m} | {s['n']} | {_px(s['along_median_px'])} | {_px(s['across_median_px'])} | "
+            f"{_ratio(s['reach_median'])} | {s['miss_n']} | {_px(s['miss_along_median_px'])} | "
+            f"{_px(s['miss_across_median_px'])} | {_ratio(s['miss_reach_median'])} | "
+            f"{_pct(s['miss_short_fraction'])} |")
+    if not rows:
+        return []
+    return [
+        "### Where the moved markers' errors point",
+        "",
+        f"| method | moved | along median px | across median px | reach | misses (> {MISS_PX:.0f} px) "
+        "| their along px | their across px | their reach | fell short |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        *rows,
+        "",
+        "Each error is split along the marker's true displacement (negative: the map stopped "
+        "short of where the wool went) and across it; reach: the predicted displacement along "
+        "the true one over its length (1: all the way); fell short: the misses whose shortfall "
+        "exceeds their sideways error.",
+        "",
+    ]
+
+
+def _ratio(v: float) -> str:
+    return "" if not np.isfinite(v) else f"{v:.2f}"
+
+
 def _fmt(v: float) -> object:
     if isinstance(v, float):
         return "" if np.isnan(v) else round(v, 3)
@@ -466,7 +504,8 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
             f"{s['edge_p90_px']:.1f} | {s['edge_moved_n']} | {s['edge_moved_mean_px']:.1f} | "
             f"{s['edge_moved_median_px']:.1f} | {s['edge_moved_p90_px']:.1f} | "
             f"{far['median']:.1f} | {far['p90']:.1f} |")
-    lines += ["", *confidence_markdown(evaluation), *per_pair_markdown(evaluation),
+    lines += ["", *confidence_markdown(evaluation), *shortfall_markdown(evaluation),
+              *per_pair_markdown(evaluation),
               *intervals_markdown(evaluation)]
     failures = [r for r in evaluation.runs if not r.ok]
     if failures:
