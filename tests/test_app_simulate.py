@@ -301,6 +301,19 @@ def test_the_inferred_pull_comes_from_the_session_registration(qtbot, window, pa
     assert sim.source == "user" and sim.pull.grippers == specs_from_pull(expected)
     w.model.undo.undo()
     assert len(sim.pull) == 0
+    # the pieces one after the other: inferred again, kept with the project
+    panel = w.simulate_panel
+    assert panel.order.isVisible() is False or panel.order_key == "together"
+    sim.set_source("inferred")
+    panel.order.setCurrentIndex(panel.order.findData("in_turn"))
+    panel.order.activated.emit(panel.order.currentIndex())
+    in_turn = infer_pull(RegistrationArrays(s.result.removed, s.result.before_mask,
+                                            s.result.after_mask, h.before_xy, h.after_xy),
+                         order="in_turn")
+    qtbot.waitUntil(lambda: sim.inferred == in_turn, timeout=20000)
+    assert sim.order == "in_turn" and sim.settings().pull_order == "in_turn"
+    assert w.save_project(tmp_path / "order.woolview") and w.open_project(tmp_path / "order.woolview")
+    assert w.simulate_panel.order_key == "in_turn" and w.messages == []
 
 
 # --- bad input ----------------------------------------------------------------------
@@ -402,9 +415,13 @@ def test_simulate_ui_keeps_good_grippers_and_drops_damaged_ones():
     ui["simulate"]["grippers"][1]["radius"] = "big"
     ui["simulate"]["frames"] = -3
     ui["simulate"]["pull_source"] = "magic"
+    ui["simulate"]["pull_order"] = "sideways"
     clean, problems = clean_simulate_ui(ui)
     assert len(clean["grippers"]) == 1 and "frames" not in clean and "pull_source" not in clean
-    assert len(problems) == 3 and all("ui.simulate" in p for p in problems)
+    assert "pull_order" not in clean
+    assert len(problems) == 4 and all("ui.simulate" in p for p in problems)
+    ui["simulate"]["pull_order"] = "in_turn"
+    assert clean_simulate_ui(ui)[0]["pull_order"] == "in_turn"
     assert clean_simulate_ui({"simulate": [1, 2]}) == ({}, ["ui.simulate must be an object"])
 
 

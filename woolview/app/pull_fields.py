@@ -19,7 +19,7 @@ from pydantic import ValidationError
 
 from ..core.errors import ConfigError
 from ..physics.body import DEFAULT_MM_PER_PX
-from ..physics.pull import Gripper, PullPath
+from ..physics.pull import PULL_ORDERS, Gripper, PullPath
 
 __all__ = ["DEFAULT_M_PER_PX", "DEFAULT_SPEED", "GripperSpec", "MAX_GRIPPERS",
            "PULL_SOURCES", "clean_simulate_ui", "default_radius", "specs_from_pull",
@@ -106,8 +106,11 @@ class GripperSpec:
         where = f"Gripper {number} at ({self.x:.0f}, {self.y:.0f}) px, radius {self.radius:.0f} px"
         if not self.aimed:
             return f"{where}, no pull yet: drag from it to aim"
+        when = f"from {self.start:.2f} s " if self.start > 0 else ""
+        release = self.release(m_per_px)
+        gone = f", lets go at {release:.2f} s" if release is not None else ""
         return (f"{where}, pulls {self.distance:.0f} px at {self.angle:.0f}° "
-                f"({self.speed:g} m/s for {self.duration(m_per_px):.2f} s)")
+                f"({self.speed:g} m/s {when}for {self.duration(m_per_px):.2f} s{gone})")
 
 
 def default_radius(shape: tuple[int, int]) -> int:
@@ -226,8 +229,9 @@ def clean_simulate_ui(ui: Any, *, m_per_px: float = DEFAULT_M_PER_PX
     Returns
     -------
     simulate : dict
-        ``grippers`` (list of :class:`GripperSpec`), ``pull_source``, ``particles``,
-        ``frames``, ``device`` and ``material`` (a path), each only where well formed.
+        ``grippers`` (list of :class:`GripperSpec`), ``pull_source``, ``pull_order``,
+        ``particles``, ``frames``, ``device`` and ``material`` (a path), each only where
+        well formed.
     problems : list of str
         One line per field or gripper dropped.
     """
@@ -255,6 +259,12 @@ def clean_simulate_ui(ui: Any, *, m_per_px: float = DEFAULT_M_PER_PX
             out["pull_source"] = source
         else:
             problems.append(f"ui.simulate.pull_source must be one of {', '.join(PULL_SOURCES)}")
+    order = sim.get("pull_order")
+    if order is not None:
+        if order in PULL_ORDERS:
+            out["pull_order"] = order
+        else:
+            problems.append(f"ui.simulate.pull_order must be one of {', '.join(PULL_ORDERS)}")
     for key, (lo, hi) in SETTING_LIMITS.items():
         value = sim.get(key)
         if value is None:

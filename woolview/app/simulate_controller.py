@@ -137,6 +137,7 @@ class SimulateController(QObject):
                                 self._new_gripper)
         tools.add_mode_handler("grippers", self.tool)
         self.source = "inferred"
+        self.order = "together"
         self.inferred: PullPath | None = None
         self.inferred_error = ""
         self.params = SimulationParams()
@@ -179,6 +180,7 @@ class SimulateController(QObject):
         p.simulateRequested.connect(lambda: self.start_simulation())
         p.cancelRequested.connect(self.cancel)
         p.sourceChosen.connect(self.set_source)
+        p.orderChosen.connect(self.set_order)
         p.radiusEdited.connect(self._radius_edited)
         p.speedEdited.connect(self._speed_edited)
         p.materialChosen.connect(self._material_chosen)
@@ -250,6 +252,17 @@ class SimulateController(QObject):
             self._infer_timer.start()
         self._redraw()
 
+    def set_order(self, order: str) -> None:
+        """The inferred pull takes the removed pieces ``"together"`` or ``"in_turn"``."""
+        self.panel.set_order(order)
+        if order == self.order:
+            return
+        self.order = order
+        self._infer_stale = True
+        if self.source == "inferred" and self.panel_visible:
+            self._infer_timer.start()
+        self._redraw()
+
     def set_panel_visible(self, on: bool) -> None:
         """The Simulate panel was shown or hidden (its dock's tab chosen or left)."""
         self.panel_visible = on
@@ -296,8 +309,15 @@ class SimulateController(QObject):
                 return "Inferring the pull…"
             n = len(self.inferred.grippers)
             how = {g.get("direction_from") for g in self.inferred.notes.get("grippers", [])}
-            return (f"{n} gripper{'s' * (n != 1)} on the removed wool, aimed by "
-                    f"{' and '.join(sorted(h for h in how if h)) or 'the matches'}.")
+            text = (f"{n} gripper{'s' * (n != 1)} on the removed wool, aimed by "
+                    f"{' and '.join(sorted(h for h in how if h)) or 'the matches'}")
+            notes = self.inferred.notes
+            if "order" in notes:
+                text += f", {len(notes['order'])} pieces one after the other"
+            if "stopped" in notes:
+                text += (f"; stopped at {notes['stopped']['time_s']:.2f} s, where grippers "
+                         f"{' and '.join(map(str, notes['stopped']['grippers']))} would meet")
+            return text + "."
         n = len(self.pull)
         g = self.pull.selected_spec()
         if g is not None:
@@ -343,7 +363,8 @@ class SimulateController(QObject):
                 self.inferred, self.inferred_error = None, str(out)
             self._redraw()
 
-        self.run_quietly("infer_pull", lambda: infer_pull(reg, m_per_px=m), done,
+        order = self.order
+        self.run_quietly("infer_pull", lambda: infer_pull(reg, m_per_px=m, order=order), done,
                          on_error=done)
 
     def current_pull(self) -> PullPath:
@@ -360,7 +381,7 @@ class SimulateController(QObject):
         from ..physics.pull import infer_pull
 
         # asked for now (an export): worked out here, a fraction of a second
-        return infer_pull(reg, m_per_px=self.m_per_px)
+        return infer_pull(reg, m_per_px=self.m_per_px, order=self.order)
 
     def _radius_edited(self, value: int) -> None:
         i, g = self.pull.selected, self.pull.selected_spec()
@@ -515,7 +536,7 @@ class SimulateController(QObject):
         p = self.panel
         return SimulationSettings(particles=p.particles.value(), frames=p.frames.value(),
                                   device=p.device.currentText() or "cpu",
-                                  mm_per_px=self.m_per_px * 1000.0)
+                                  mm_per_px=self.m_per_px * 1000.0, pull_order=self.order)
 
     def inputs(self) -> SimulationInputs:
         """A snapshot of the session for a simulation (raises WoolviewError)."""
@@ -683,7 +704,8 @@ class SimulateController(QObject):
             return {}
         settings: dict[str, Any] = {"particles": self.panel.particles.value(),
                                     "frames": self.panel.frames.value(),
-                                    "device": self.panel.device.currentText() or "cpu"}
+                                    "device": self.panel.device.currentText() or "cpu",
+                                    "pull_order": self.order}
         if self.material_key == MATERIAL_FILE and self.material_path is not None:
             settings["material"] = str(self.material_path)
         elif self.material_key == MATERIAL_SHIPPED:
@@ -709,6 +731,8 @@ class SimulateController(QObject):
             self.panel.particles.setValue(clean["particles"])
         if "frames" in clean:
             self.panel.frames.setValue(min(clean["frames"], self.panel.frames.maximum()))
+        if "pull_order" in clean:
+            self.set_order(clean["pull_order"])
         if "device" in clean:
             self._pending_device = clean["device"]
             if self.panel.device.findText(clean["device"]) >= 0:

@@ -56,6 +56,7 @@ class SimulationSettings:
     clusters: int = 800
     seed: int = 0
     mm_per_px: float = DEFAULT_MM_PER_PX
+    pull_order: str = "together"
 
     @property
     def m_per_px(self) -> float:
@@ -224,7 +225,7 @@ def simulate_pull(inputs: SimulationInputs, progress: ProgressCallback | None = 
         if inputs.registration is None:
             raise ConfigError("no registration to infer the pull from: run the registration "
                               "(Ctrl+R) or place grippers (G)")
-        pull = infer_pull(inputs.registration, m_per_px=st.m_per_px)
+        pull = infer_pull(inputs.registration, m_per_px=st.m_per_px, order=st.pull_order)
     else:
         pull = inputs.pull
     shape = inputs.before.shape[:2]

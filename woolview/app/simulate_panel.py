@@ -50,6 +50,8 @@ class SimulatePanel(QWidget):
     cancelRequested = Signal()
     sourceChosen = Signal(str)
     """The pull source picked: ``"inferred"`` or ``"user"``."""
+    orderChosen = Signal(str)
+    """How the inferred pull takes the pieces: ``"together"`` or ``"in_turn"``."""
     radiusEdited = Signal(int)
     speedEdited = Signal(float)
     materialChosen = Signal(str)
@@ -72,6 +74,17 @@ class SimulatePanel(QWidget):
                                     Qt.ItemDataRole.ToolTipRole)
         self.source.setToolTip("Where the grippers of the simulated pull come from")
         self.source.activated.connect(lambda i: self.sourceChosen.emit(self.source.itemData(i)))
+        self.order = QComboBox()
+        for key, text, tip in (
+                ("together", "All at once", "The removed pieces are pulled at the same time "
+                 "(stopped where two grippers would meet)"),
+                ("in_turn", "One after the other", "The removed pieces are pulled one after the "
+                 "other, largest first, each let go before the next is taken")):
+            self.order.addItem(text, key)
+            self.order.setItemData(self.order.count() - 1, tip, Qt.ItemDataRole.ToolTipRole)
+        self.order.setToolTip("How the inferred pull takes the removed pieces")
+        self.order.activated.connect(lambda i: self.orderChosen.emit(self.order.itemData(i)))
+        self.order_label = _label("Pieces", self.order)
         self.place_button = QToolButton()
         self.place_button.setText("Place grippers")
         self.place_button.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonTextOnly)
@@ -160,7 +173,7 @@ class SimulatePanel(QWidget):
         self.export_results.setEnabled(False)
         self.export_results.clicked.connect(self.exportResultsRequested)
 
-        for box in (self.material, self.device, self.source):
+        for box in (self.material, self.device, self.source, self.order):
             box.setSizeAdjustPolicy(QComboBox.SizeAdjustPolicy.AdjustToMinimumContentsLengthWithIcon)
             box.setMinimumContentsLength(4)
         for w in (self.material, self.device, self.particles, self.frames, self.radius,
@@ -175,29 +188,31 @@ class SimulatePanel(QWidget):
         grid.setVerticalSpacing(3)
         grid.addWidget(_label("Pull", self.source), 0, 0)
         grid.addWidget(self.source, 0, 1, 1, 3)
+        grid.addWidget(self.order_label, 1, 0)
+        grid.addWidget(self.order, 1, 1, 1, 3)
         pull_buttons = QHBoxLayout()
         pull_buttons.setSpacing(4)
         pull_buttons.addWidget(self.place_button, 1)
         pull_buttons.addWidget(self.take_over, 1)
-        grid.addLayout(pull_buttons, 1, 0, 1, 4)
-        grid.addWidget(_label("Radius", self.radius), 2, 0)
-        grid.addWidget(self.radius, 2, 1)
-        grid.addWidget(_label("Speed", self.speed), 2, 2)
-        grid.addWidget(self.speed, 2, 3)
+        grid.addLayout(pull_buttons, 2, 0, 1, 4)
+        grid.addWidget(_label("Radius", self.radius), 3, 0)
+        grid.addWidget(self.radius, 3, 1)
+        grid.addWidget(_label("Speed", self.speed), 3, 2)
+        grid.addWidget(self.speed, 3, 3)
         buttons = QHBoxLayout()
         buttons.setSpacing(4)
         for b in (self.import_button, self.export_pull_button, self.clear_button):
             buttons.addWidget(b, 1)
-        grid.addLayout(buttons, 3, 0, 1, 4)
-        grid.addWidget(self.gripper_info, 4, 0, 1, 4)
-        grid.addWidget(_label("Particles", self.particles), 5, 0)
-        grid.addWidget(self.particles, 5, 1)
-        grid.addWidget(_label("Frames", self.frames), 5, 2)
-        grid.addWidget(self.frames, 5, 3)
-        grid.addWidget(_label("Device", self.device), 6, 0)
-        grid.addWidget(self.device, 6, 1)
-        grid.addWidget(_label("Material", self.material), 6, 2)
-        grid.addWidget(self.material, 6, 3)
+        grid.addLayout(buttons, 4, 0, 1, 4)
+        grid.addWidget(self.gripper_info, 5, 0, 1, 4)
+        grid.addWidget(_label("Particles", self.particles), 6, 0)
+        grid.addWidget(self.particles, 6, 1)
+        grid.addWidget(_label("Frames", self.frames), 6, 2)
+        grid.addWidget(self.frames, 6, 3)
+        grid.addWidget(_label("Device", self.device), 7, 0)
+        grid.addWidget(self.device, 7, 1)
+        grid.addWidget(_label("Material", self.material), 7, 2)
+        grid.addWidget(self.material, 7, 3)
         grid.setColumnStretch(1, 1)
         grid.setColumnStretch(3, 1)
         run = QHBoxLayout()
@@ -213,8 +228,8 @@ class SimulatePanel(QWidget):
         lay.addWidget(self.damage_layer)
         lay.addWidget(self.export_results)
         lay.addStretch(1)
-        self._settings = (self.source, self.particles, self.frames, self.device, self.material,
-                          self.import_button, self.clear_button, self.take_over)
+        self._settings = (self.source, self.order, self.particles, self.frames, self.device,
+                          self.material, self.import_button, self.clear_button, self.take_over)
 
     # --- what the controller sets
 
@@ -223,10 +238,21 @@ class SimulatePanel(QWidget):
         if i >= 0 and i != self.source.currentIndex():
             self.source.setCurrentIndex(i)
         self.take_over.setVisible(source == "inferred")
+        self.order.setVisible(source == "inferred")
+        self.order_label.setVisible(source == "inferred")
 
     @property
     def source_key(self) -> str:
         return str(self.source.currentData())
+
+    def set_order(self, order: str) -> None:
+        i = self.order.findData(order)
+        if i >= 0 and i != self.order.currentIndex():
+            self.order.setCurrentIndex(i)
+
+    @property
+    def order_key(self) -> str:
+        return str(self.order.currentData())
 
     def set_radius(self, radius: float) -> None:
         self.radius.blockSignals(True)
