@@ -253,18 +253,14 @@ def clean_simulate_ui(ui: Any, *, m_per_px: float = DEFAULT_M_PER_PX
                 which = bad[0] if bad else MAX_GRIPPERS + 1
                 problems.append(f"ui.simulate.grippers: gripper {which} is damaged and was dropped")
             out["grippers"] = [g for g in specs if g is not None]
-    source = sim.get("pull_source")
-    if source is not None:
-        if source in PULL_SOURCES:
-            out["pull_source"] = source
+    for key, choices in (("pull_source", PULL_SOURCES), ("pull_order", PULL_ORDERS)):
+        value = sim.get(key)
+        if value is None:
+            continue
+        if value in choices:
+            out[key] = value
         else:
-            problems.append(f"ui.simulate.pull_source must be one of {', '.join(PULL_SOURCES)}")
-    order = sim.get("pull_order")
-    if order is not None:
-        if order in PULL_ORDERS:
-            out["pull_order"] = order
-        else:
-            problems.append(f"ui.simulate.pull_order must be one of {', '.join(PULL_ORDERS)}")
+            problems.append(f"ui.simulate.{key} must be one of {', '.join(choices)}")
     for key, (lo, hi) in SETTING_LIMITS.items():
         value = sim.get(key)
         if value is None:
