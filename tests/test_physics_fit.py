@@ -187,6 +187,12 @@ def test_a_state_of_other_settings_is_refused(scene, uninterrupted):
     with pytest.raises(FitError, match="other settings"):
         fit_material([scene["path"]], _settings(popsize=5),
                      state_path=uninterrupted["work"] / "state.json")
+    with pytest.raises(FitError, match="other settings"):
+        fit_material([scene["path"]], _settings(pull_order="in_turn"),
+                     state_path=uninterrupted["work"] / "state.json")
+    # a state written before the pull order existed holds no pull_order: it still resumes
+    assert "pull_order" not in _settings().fingerprint()
+    assert _settings(pull_order="in_turn").fingerprint()["pull_order"] == "in_turn"
 
 
 class _Recording(SerialExecutor):

@@ -210,8 +210,12 @@ class FitSettings(BaseModel):
         return self
 
     def fingerprint(self) -> dict:
-        """What a resume must agree on (all but ``generations``)."""
-        return self.model_dump(mode="json", exclude={"generations"})
+        """What a resume must agree on (all but ``generations``; ``pull_order`` only when
+        the pieces are taken in turn, so that a fit begun before it existed resumes)."""
+        fp = self.model_dump(mode="json", exclude={"generations"})
+        if fp.get("pull_order") == "together":
+            del fp["pull_order"]
+        return fp
 
     def fit_solver(self) -> SolverSettings:
         return self.solver.model_copy(update={"max_substeps": self.max_substeps})
