@@ -36,9 +36,9 @@ from .body import DEFAULT_MM_PER_PX, build_body
 from .material import SimulationParams, load_params, parse_params
 from .pull import (
     DEFAULT_GAP_PX,
-    PULL_ORDERS,
     PullPath,
     RegistrationArrays,
+    check_order,
     in_turn,
     infer_pull,
     stop_before_meeting,
@@ -133,8 +133,7 @@ def region_pull(
 
     from .pull import Gripper
 
-    if order not in PULL_ORDERS:
-        raise ConfigError(f"unknown pull order {order!r}; choose one of {', '.join(PULL_ORDERS)}")
+    check_order(order)
     point = infer_pull(registration, max_grippers=max_regions, speed=speed, m_per_px=m_per_px,
                        min_gap_px=None)
     removed = registration.removed & registration.before_mask

@@ -221,6 +221,12 @@ PULL_ORDERS = ("together", "in_turn")
 """How an inferred pull takes the removed pieces: all at once, or one after the other."""
 
 
+def check_order(order: str) -> None:
+    """Raise :class:`ConfigError` unless ``order`` is one of :data:`PULL_ORDERS`."""
+    if order not in PULL_ORDERS:
+        raise ConfigError(f"unknown pull order {order!r}; choose one of {', '.join(PULL_ORDERS)}")
+
+
 def in_turn(pull: PullPath, groups: list[list[int]]) -> PullPath:
     """``pull`` with its pieces taken one after the other, as a handler takes them.
 
@@ -410,8 +416,7 @@ def infer_pull(
         With ``source="inferred"`` and per-gripper ``notes``; ``notes["order"]``
         for a pull in turn, ``notes["stopped"]`` where the pull was stopped early.
     """
-    if order not in PULL_ORDERS:
-        raise ConfigError(f"unknown pull order {order!r}; choose one of {', '.join(PULL_ORDERS)}")
+    check_order(order)
     reg = registration
     removed = reg.removed & reg.before_mask
     if not removed.any():
