@@ -187,6 +187,17 @@ class TestRuns:
         let_go = stretch_and_let_go(0.05)
         assert let_go < 0.005  # the stretched sheet pulled its wool back
         assert stretch_and_let_go(np.inf, start=0.03) == pytest.approx(0.01, abs=2e-4)
+        # where a later gripper's disc overlaps one that holds from the start, the wool
+        # in the overlap is held by the first from the start
+        pos, _ = lattice((0.05, 0.05), (0.1, 0.05))
+        overlap = Grippers(np.array([[0.08, 0.075], [0.10, 0.075]]), np.zeros((2, 2)),
+                           np.array([0.0, 0.5]), np.ones(2), np.full(2, 0.02))
+        sim = MPMSolver(pos, np.full(len(pos), SPACING**2 * 0.04),
+                        np.tile([1.0, 0.0], (len(pos), 1)), MaterialParams(), dx=DX,
+                        lo=[0.0, 0.0], hi=[0.2, 0.15], dt=1e-4, grippers=overlap)
+        in_first = np.linalg.norm(pos - [0.08, 0.075], axis=1) < 0.02
+        assert np.all(sim.held[in_first] == 0) and np.all(sim.held[~in_first] == -1)
+        assert np.any(overlap.held_by(pos)[in_first] == 1)  # at rest, the nearest disc
         with pytest.raises(ConfigError, match="let go before the end"):
             Grippers(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros(1), np.ones(1), np.ones(1),
                      release=np.array([0.5]))

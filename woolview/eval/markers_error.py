@@ -183,12 +183,12 @@ def shortfall(errors: list[MarkerErrors], *, miss_px: float = MISS_PX) -> dict[s
     ok = np.isfinite(err)
     b, a, p, err = b[ok], a[ok], p[ok], err[ok]
     true = a - b
-    length = np.linalg.norm(true, axis=1)
-    u = true / np.maximum(length, 1e-9)[:, None]
+    length = np.maximum(np.linalg.norm(true, axis=1), 1e-9)
+    u = true / length[:, None]
     e = p - a
     along = (e * u).sum(axis=1)
     across = np.abs(e[:, 0] * u[:, 1] - e[:, 1] * u[:, 0])
-    reach = ((p - b) * u).sum(axis=1) / np.maximum(length, 1e-9)
+    reach = ((p - b) * u).sum(axis=1) / length
     nan = float("nan")
     out: dict[str, float] = {}
     for prefix, sel in (("", np.ones(len(err), bool)), ("miss_", err > miss_px)):

@@ -129,14 +129,19 @@ class Grippers:
         s = np.clip(t - np.asarray(self.start), 0.0, np.asarray(self.duration))
         return np.asarray(self.centres) + np.asarray(self.velocities) * s[:, None]
 
-    def held_by(self, positions: np.ndarray) -> np.ndarray:
-        """``(N,)`` int32: the gripper holding each particle at rest, or -1."""
+    def held_by(self, positions: np.ndarray, *, at_start: bool = False) -> np.ndarray:
+        """``(N,)`` int32: the gripper holding each particle at rest (the nearest whose
+        disc it lies in), or -1. With ``at_start``, only the grippers that take hold
+        at t = 0 count (the others take hold later, in the solver)."""
         pos = np.asarray(positions, float)
         held = np.full(len(pos), -1, np.int32)
         if len(self) == 0:
             return held
         best = np.full(len(pos), np.inf)
+        starts = np.asarray(self.start, float)
         for k in range(len(self)):  # a handful of grippers, vectorised over particles
+            if at_start and starts[k] > 0.0:
+                continue
             d = np.linalg.norm(pos[:, :2] - np.asarray(self.centres)[k, :2], axis=1)
             take = (d < self.radius[k]) & (d < best)
             held[take] = k
@@ -259,11 +264,7 @@ class MPMSolver:
         self.grippers = grippers if grippers is not None else Grippers(
             np.zeros((0, dim)), np.zeros((0, dim)), np.zeros(0), np.zeros(0), np.zeros(0)
         )
-        self.held = self.grippers.held_by(pos)
-        # grippers that start later take hold then, of the wool under them then (g2p)
-        later = np.asarray(self.grippers.start, float) > 0.0
-        if later.any():
-            self.held[(self.held >= 0) & later[np.maximum(self.held, 0)]] = -1
+        self.held = self.grippers.held_by(pos, at_start=True)
         self.steps = 0
         self._graphs: dict[int, object] = {}
         self._wp = wp
