@@ -31,8 +31,10 @@ from .deform import (
     ARAPDeformation,
     Deformation,
     IdentityDeformation,
+    blend_spline,
     fit_affine,
     fit_arap,
+    model_of,
     stretch_at_tear,
 )
 from .segment import fleece_masks
@@ -238,6 +240,7 @@ def fit_deformation(
         )
     if len(p) < 3:
         raise TooFewMatchesError(f"ARAP deformation needs at least 3 matches, got {len(p)}")
+    warm_start = None if warm_start is None else model_of(warm_start)
     if _warm_startable(warm_start, config):
         return warm_start.refit(p, q, confidence=w, iterations=iterations, tol=tol,  # type: ignore[union-attr]
                                 progress=progress, cancel=cancel)
@@ -267,16 +270,21 @@ def fit_and_map(
     tol: float | None = None,
     scale: int = 1,
     stretch: bool = True,
+    disagreement: np.ndarray | None = None,
     timings: dict[str, float] | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelArg = None,
 ) -> tuple[Deformation, MappedWool]:
     """:func:`fit_deformation`, then :func:`map_wool`. With ``deform.tear_stretch_px``
     an ARAP fit is first mapped coarsely and fitted again with the cells near its
-    removed wool free to stretch (:func:`woolview.deform.stretch_at_tear`).
+    removed wool free to stretch (:func:`woolview.deform.stretch_at_tear`). With
+    ``deform.unsure_spline`` the map then follows a local spline through the
+    correspondences where the fit is unsure (:func:`woolview.deform.blend_spline`).
 
     Parameters are those of :func:`fit_deformation` and :func:`map_wool`;
-    ``stretch=False`` leaves the second fit out (a quick preview).
+    ``stretch=False`` leaves the second fit and the spline out (a quick preview), and
+    ``disagreement`` (the photometric refinement's, optional) joins the confidence
+    that places the spline.
     """
     t = {} if timings is None else timings
     with timed(t, "deform", progress, cancel):
@@ -293,6 +301,15 @@ def fit_and_map(
                 deformation, coarse.removed, _usable(correspondences, config)[1], zone,
                 scale=coarse.scale, iterations=config.deform.iterations if iterations is None
                 else iterations, tol=config.deform.tol if tol is None else tol, cancel=cancel)
+        if stretch and config.deform.unsure_spline and not isinstance(deformation,
+                                                                      IdentityDeformation):
+            p, q, _ = _usable(correspondences, config)
+            gone = None
+            if disagreement is not None:
+                gone = map_wool(deformation, before_mask, after_mask, config.skirting,
+                                scale=_ZONE_SCALE, cancel=cancel).removed
+            deformation = blend_spline(deformation, p, q, before_mask,
+                                       disagreement=disagreement, removed=gone)
     wool = map_wool(deformation, before_mask, after_mask, config.skirting, scale=scale,
                     timings=t, progress=progress, cancel=cancel)
     return deformation, wool
@@ -356,6 +373,7 @@ def fit(
     *,
     masks: tuple[np.ndarray, np.ndarray] | None = None,
     warm_start: Deformation | None = None,
+    disagreement: np.ndarray | None = None,
     timings: dict[str, float] | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelArg = None,
@@ -374,6 +392,9 @@ def fit(
         Fleece masks already computed for ``pair`` (else segmented).
     warm_start : Deformation, optional
         See :func:`fit_deformation`.
+    disagreement : float array, optional
+        The photometric refinement's flow disagreement, for ``deform.unsure_spline``
+        (see :func:`fit_and_map`).
     timings : dict, optional
         Seconds per stage are added to it (and become the result's timings).
     progress : callable(stage, fraction), optional
@@ -403,8 +424,8 @@ def fit(
         raise ConfigError(f"masks of shape {before_mask.shape} / {after_mask.shape} do not "
                           f"fit the pair's {pair.shape}")
     deformation, wool = fit_and_map(correspondences, before_mask, after_mask, config,
-                                    warm_start=warm_start, timings=t, progress=progress,
-                                    cancel=cancel)
+                                    warm_start=warm_start, disagreement=disagreement,
+                                    timings=t, progress=progress, cancel=cancel)
     return RegistrationResult(
         name=pair.name, config=config, before_mask=before_mask, after_mask=after_mask,
         correspondences=correspondences, deformation=deformation, map_x=wool.map_x,

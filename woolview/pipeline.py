@@ -174,6 +174,7 @@ def register(
         stages["refine"] = refinement.summary()
 
     result = fit(pair, correspondences, config, masks=masks, timings=timings,
+                 disagreement=None if refinement is None else refinement.disagreement,
                  progress=progress, cancel=cancel)
     result.features_before, result.features_after = fb, fa
     result.putative, result.inliers = putative, inliers
@@ -266,5 +267,8 @@ def preload(config: RegistrationConfig) -> None:
             load_kernels()
         from . import fitting  # noqa: F401
         from .refine import confidence  # noqa: F401
+
+        if config.deform.unsure_spline:
+            import scipy.interpolate  # noqa: F401  (the spline blend's)
     except Exception:
         pass

@@ -30,7 +30,7 @@ import numpy as np
 from ..core.config import RegistrationConfig
 from ..core.progress import CancelArg, check_cancel
 from ..core.types import ImagePair, Matches
-from ..deform import ARAPDeformation, Deformation
+from ..deform import ARAPDeformation, Deformation, model_of
 from ..fitting import RegistrationResult, fit_and_map
 from ..skirting import warp_to_before
 
@@ -124,7 +124,7 @@ class SolveEngine:
         self.result = result
         self.config = config or result.config
         self.deformation = result.deformation
-        mesh = getattr(self.deformation, "mesh", None)
+        mesh = getattr(model_of(self.deformation), "mesh", None)
         spacing = getattr(mesh, "spacing", None)
         self.scale = display_scale(pair.shape, spacing, max_side)
         """Downsampling of the pictures of a full solve (the display's)."""
@@ -134,7 +134,8 @@ class SolveEngine:
 
     @property
     def is_arap(self) -> bool:
-        return isinstance(self.deformation, ARAPDeformation) and self.deformation.solver is not None
+        model = model_of(self.deformation)
+        return isinstance(model, ARAPDeformation) and model.solver is not None
 
     def output_from_result(self, result: RegistrationResult, generation: int = 0,
                            residual: np.ndarray | None = None) -> SolveOutput:
@@ -182,10 +183,10 @@ class SolveEngine:
             scale=self.preview_scale if req.preview else 1, stretch=not req.preview,
             timings=seconds, cancel=cancel)
         seconds["solve"] = seconds.pop("deform", time.perf_counter() - t)
-        reused = (isinstance(deformation, ARAPDeformation) and isinstance(previous, ARAPDeformation)
-                  and deformation.solver is not None
-                  and deformation.solver.shares_system(previous.solver))
-        n_iter = getattr(deformation, "iterations", 0)
+        fitted, before = model_of(deformation), model_of(previous)
+        reused = (isinstance(fitted, ARAPDeformation) and isinstance(before, ARAPDeformation)
+                  and fitted.solver is not None and fitted.solver.shares_system(before.solver))
+        n_iter = getattr(fitted, "iterations", 0)
         self.deformation = deformation
         check_cancel(cancel)
         if req.preview:

@@ -90,6 +90,9 @@ class DeformConfig(_Stage):
         40.0, ge=0.0, le=4096.0,
         description="ARAP cells this close to the removed wool of a first fit may stretch and "
                     "shear (as-affine-as-possible) in a second fit, px (0: one rigid fit)")
+    unsure_spline: bool = Field(
+        False, description="where the fit is unsure (confidence below 0.5), the map follows a "
+                           "local thin-plate spline through the correspondences")
     iterations: int = Field(100, ge=1, le=1000, description="max local-global / Gauss-Newton iterations")
     tol: float = Field(0.05, gt=0.0, description="ARAP stop: largest vertex step, px")
     tps_smoothing: float = Field(10.0, ge=0.0, le=1e12)
@@ -344,10 +347,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "filter.method": "arap",
         "filter.pruned_rounds": 1,
         "deform.method": "arap",
+        "deform.unsure_spline": True,
     },
     "dense": {
         "filter.method": "arap",
         "deform.method": "arap",
+        "deform.unsure_spline": True,
         "densify": True,
         "refine": True,
         "flow.passes": 2,
@@ -355,6 +360,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "physics": {
         "filter.method": "arap",
         "deform.method": "arap",
+        "deform.unsure_spline": True,
         "densify": True,
         "simulate": True,
         "refine": True,
@@ -362,7 +368,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 """Named thesis variants: ``rigid`` = SIFT + RANSAC + affine; ``sparse`` = SIFT +
 ARAP filter + ARAP deformation (chapter 3 with the section 4.6 deformation), the filter
-run once more over the matches it pruned (:func:`woolview.filtering.refilter_pruned`);
+run once more over the matches it pruned (:func:`woolview.filtering.refilter_pruned`),
+and where the fit is unsure the map follows a local spline through the matches
+(:mod:`woolview.deform.spline_blend`; in ``dense`` and ``physics`` too);
 ``dense`` = SIFT + ARAP filter (one round) + ARAP deformation + the sparse-to-dense
 growth of chapter 4 + the photometric refinement in two passes (:class:`RefineConfig`);
 ``physics`` =

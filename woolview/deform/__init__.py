@@ -12,6 +12,7 @@ from .affine import AffineDeformation, fit_affine
 from .arap import ARAPDeformation, ARAPSolver, build_arap_solver, fit_arap, stretch_at_tear
 from .base import Deformation, IdentityDeformation
 from .mesh import GridMesh, grid_mesh
+from .spline_blend import SplineBlend, blend_spline, model_of
 
 _LAZY = {
     "EmbeddedDeformation": ".embedded",
@@ -28,13 +29,16 @@ __all__ = [
     "EmbeddedDeformation",
     "GridMesh",
     "IdentityDeformation",
+    "SplineBlend",
     "TPSDeformation",
+    "blend_spline",
     "build_arap_solver",
     "fit_affine",
     "fit_arap",
     "fit_embedded_deformation",
     "fit_tps",
     "grid_mesh",
+    "model_of",
     "stretch_at_tear",
 ]
 

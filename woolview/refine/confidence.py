@@ -47,6 +47,18 @@ import cv2
 import numpy as np
 
 from ..core.types import Matches
+from ..deform.spline_blend import model_of
+from ..deform.support import (
+    FLOW_EDGE_PX,
+    FLOW_PX,
+    LOW_CONFIDENCE,
+    RESIDUAL_PX,
+    RESIDUAL_RADIUS_PX,
+    SUPPORT_PX,
+    fit_support,
+    flow_consistency,
+    upsample_cells,
+)
 
 if TYPE_CHECKING:
     from ..fitting import RegistrationResult
@@ -55,33 +67,12 @@ if TYPE_CHECKING:
 __all__ = ["FLOW_EDGE_PX", "FLOW_PX", "LINE_RADIUS_PX", "LOW_CONFIDENCE", "RESIDUAL_PX", "RESIDUAL_RADIUS_PX", "SUPPORT_PX",
            "confidence_map", "confidence_summary", "line_confidence", "registration_confidence"]
 
-SUPPORT_PX = 40.0
-"""Distance to the nearest correspondence at which the support falls to 1/e."""
-RESIDUAL_PX = 4.0
-"""Local mean fit residual at which the agreement falls to 1/e, px."""
-RESIDUAL_RADIUS_PX = 24.0
-"""Gaussian radius (sigma) over which residuals and flow disagreement are averaged, px."""
-FLOW_PX = 1.5
-"""Local mean forward-backward flow disagreement at which the consistency falls to 1/e, px."""
-FLOW_EDGE_PX = 40.0
-"""The flow's disagreement this close to removed wool is not used (see the module
-docstring; measured at the refinement's default half resolution)."""
 LINE_RADIUS_PX = 16.0
 """A skirting-line vertex takes the mean confidence of the kept wool this close to it."""
-LOW_CONFIDENCE = 0.5
-"""Below this the registration is not sure: the overlay draws such skirting-line
-stretches apart and the app can flag them."""
 
 _WORK = 4
 """The terms are computed every ``_WORK``-th pixel and interpolated (they vary over
 tens of pixels)."""
-
-
-def _smooth_mean(values: np.ndarray, weights: np.ndarray, sigma: float) -> np.ndarray:
-    """Normalised Gaussian convolution: the local weighted mean of ``values``."""
-    num = cv2.GaussianBlur((values * weights).astype(np.float32), (0, 0), sigma)
-    den = cv2.GaussianBlur(weights.astype(np.float32), (0, 0), sigma)
-    return num / np.maximum(den, 1e-6), den
 
 
 def confidence_map(
@@ -93,6 +84,7 @@ def confidence_map(
     weights: np.ndarray | None = None,
     disagreement: np.ndarray | None = None,
     removed: np.ndarray | None = None,
+    residuals: np.ndarray | None = None,
 ) -> np.ndarray:
     """Per-pixel confidence of a registration (see the module docstring).
 
@@ -112,6 +104,9 @@ def confidence_map(
         (:attr:`FlowRefinement.disagreement`).
     removed : (H, W) bool, optional
         Removed wool: the disagreement within :data:`FLOW_EDGE_PX` of it is left out.
+    residuals : (M,) float, optional
+        The fit residual of each correspondence with a weight above 0, in order
+        (default: measured on ``map_x``, ``map_y``).
 
     Returns
     -------
@@ -121,56 +116,17 @@ def confidence_map(
     before_mask = np.asarray(before_mask, bool)
     h, w = before_mask.shape
     k = _WORK
-    hs, ws = -(-h // k), -(-w // k)
     wts = correspondences.weight if weights is None else np.asarray(weights, np.float64)
     use = wts > 0
     pts = correspondences.before_xy[use]
-    res = _residuals(map_x, map_y, pts, correspondences.after_xy[use])
+    res = (_residuals(map_x, map_y, pts, correspondences.after_xy[use]) if residuals is None
+           else np.asarray(residuals, np.float64))
+    conf = fit_support((h, w), pts, res, step=k).confidence
 
-    # support: distance to the nearest correspondence, on the coarse grid
-    seeds = np.full((hs, ws), 255, np.uint8)
-    # coarse cell i covers full pixels [i k, (i + 1) k): the upsampling below puts its
-    # value at the cell's centre
-    cells = np.clip(np.floor(pts / k).astype(np.int64), 0, [ws - 1, hs - 1]) if len(pts) else (
-        np.zeros((0, 2), np.int64))
-    seeds[cells[:, 1], cells[:, 0]] = 0
-    if len(pts):
-        dist = cv2.distanceTransform(seeds, cv2.DIST_L2, 5) * k
-    else:
-        dist = np.full((hs, ws), np.inf, np.float32)
-    conf = np.exp(-((dist / SUPPORT_PX) ** 2))
-
-    # agreement: local mean residual of the correspondences
-    ok = np.isfinite(res)
-    if ok.any():
-        acc_r = np.zeros((hs, ws), np.float32)
-        acc_w = np.zeros((hs, ws), np.float32)
-        np.add.at(acc_r, (cells[ok, 1], cells[ok, 0]), res[ok])
-        np.add.at(acc_w, (cells[ok, 1], cells[ok, 0]), 1.0)
-        mean_r, den = _smooth_mean(acc_r / np.maximum(acc_w, 1e-6), acc_w, RESIDUAL_RADIUS_PX / k)
-        conf = conf * np.where(den > 1e-4, np.exp(-mean_r / RESIDUAL_PX), 1.0)
-
-    # photometric consistency, where the flow measured it
     if disagreement is not None:
-        d = np.asarray(disagreement, np.float32)
-        if d.shape != (hs, ws):
-            finite = np.isfinite(d)
-            d = cv2.resize(np.where(finite, d, 0.0).astype(np.float32), (ws, hs),
-                           interpolation=cv2.INTER_AREA)
-            m = cv2.resize(finite.astype(np.float32), (ws, hs), interpolation=cv2.INTER_AREA)
-            d = np.where(m > 0.5, d / np.maximum(m, 1e-6), np.nan)
-        if removed is not None and np.any(removed):
-            # distance of each coarse cell to removed wool (a cell with any of it: 0)
-            padded = np.pad(np.asarray(removed, bool), ((0, hs * k - h), (0, ws * k - w)))
-            gone = padded.reshape(hs, k, ws, k).any(axis=(1, 3))
-            near = cv2.distanceTransform((~gone).astype(np.uint8), cv2.DIST_L2, 5) * k
-            d = np.where(near < FLOW_EDGE_PX, np.nan, d)
-        measured = np.isfinite(d).astype(np.float32)
-        mean_e, den = _smooth_mean(np.nan_to_num(d, nan=0.0), measured, RESIDUAL_RADIUS_PX / k)
-        conf = conf * np.where(den > 0.2, np.exp(-((mean_e / FLOW_PX) ** 2)), 1.0)
+        conf = conf * flow_consistency(disagreement, (h, w), step=k, removed=removed)
 
-    full = cv2.resize(conf.astype(np.float32), (ws * k, hs * k), interpolation=cv2.INTER_LINEAR)
-    full = full[:h, :w]
+    full = upsample_cells(conf, k, (h, w))
     return np.where(before_mask, np.clip(full, 0.0, 1.0), np.nan).astype(np.float32)
 
 
@@ -197,6 +153,11 @@ def registration_confidence(result: "RegistrationResult", *,
                             refinement: "FlowRefinement | None" = None) -> np.ndarray:
     """:func:`confidence_map` of a registration result.
 
+    The agreement term measures the fitted model's residuals: under a spline blend
+    (:class:`woolview.deform.SplineBlend`) those of the model beneath it, so the
+    confidence still says where the model could not follow the correspondences (and
+    where the spline took over).
+
     Parameters
     ----------
     result : RegistrationResult
@@ -206,11 +167,18 @@ def registration_confidence(result: "RegistrationResult", *,
     """
     from ..fitting import correspondence_weights
 
+    weights = correspondence_weights(result.correspondences, result.config)
+    residuals = None
+    model = model_of(result.deformation)
+    if model is not result.deformation:
+        # the fit's own agreement: a spline blend follows the correspondences by design
+        use = weights > 0
+        residuals = np.linalg.norm(model.transform(result.correspondences.before_xy[use])
+                                   - result.correspondences.after_xy[use], axis=1)
     return confidence_map(
         result.before_mask, result.map_x, result.map_y, result.correspondences,
-        weights=correspondence_weights(result.correspondences, result.config),
-        disagreement=None if refinement is None else refinement.disagreement,
-        removed=result.removed)
+        weights=weights, disagreement=None if refinement is None else refinement.disagreement,
+        removed=result.removed, residuals=residuals)
 
 
 def line_confidence(confidence: np.ndarray, lines: list[np.ndarray], *,

@@ -1,0 +1,211 @@
+"""Where a fit is unsure, the map follows a local thin-plate spline through the
+correspondences instead of the deformation model.
+
+An as-rigid-as-possible map continues the wool's motion rigidly into places its
+correspondences do not hold: the gaps between matches near the tear, and stretches
+where the matches disagree with the fitted cells (wool that stretched, bunched or
+slid further than its neighbours). There the correspondences' own trend says more:
+a thin-plate spline through the nearest :data:`NEIGHBOURS` of them (one per
+:data:`THIN_PX` cell) carries their stretch on instead of stopping it.
+
+The blend weight is ``1 - c / LOW`` for a fit confidence ``c`` below ``LOW``
+(:data:`~woolview.deform.support.LOW_CONFIDENCE`: support times agreement, times the
+photometric consistency where the refinement measured it, :mod:`woolview.deform.support`),
+0 above, and it falls linearly from 1 to 0 between :data:`REACH_PX` and twice that
+distance from the nearest correspondence, so that far from every match (deep in
+removed wool) the map is the model's again rather than a spline's extrapolation.
+The blended map is ``model + weight * (spline - model)``; the correction is
+evaluated on nodes :data:`NODE_PX` apart and interpolated bilinearly, the same for
+:meth:`SplineBlend.transform` and :meth:`SplineBlend.dense_map`.
+
+Measured on the 15 shared pairs (the ``dense`` registrations of ``woolview eval
+... --held-out-models``, each fleece's classifier trained without it, the blend
+applied to their final correspondences at the markers): moved-marker p90 21.9 ->
+18.2 px on the unmarked photos and 24.1 -> 21.5 px as found, medians 5.16 -> 5.16 and
+9.24 -> 9.15 px; see the README for the whole registration.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .base import Deformation
+from .support import LOW_CONFIDENCE, fit_support, flow_consistency
+
+__all__ = ["NEIGHBOURS", "NODE_PX", "REACH_PX", "THIN_PX", "SplineBlend",
+           "blend_spline", "model_of"]
+
+NEIGHBOURS = 32
+"""Correspondences each spline evaluation is fitted to."""
+THIN_PX = 8.0
+"""One correspondence per cell of this size goes into the spline (the first of the
+cell's, in the correspondences' order: sparse matches before dense ones)."""
+REACH_PX = 64.0
+"""Up to this distance from the nearest correspondence the blend weight is whole; at
+twice it, 0."""
+NODE_PX = 16
+"""Spacing of the nodes the correction is evaluated on, px."""
+_SUPPORT_STEP = 4
+
+
+class SplineBlend(Deformation):
+    """A deformation model whose map follows a local spline where the fit is unsure.
+
+    Built by :func:`blend_spline`. ``model`` is the fitted deformation (an ARAP one
+    keeps its solver for warm starts: :func:`model_of`).
+
+    Attributes
+    ----------
+    model : Deformation
+    correction : (2, ny, nx) float32
+        ``weight * (spline - model)`` at nodes :attr:`node_px` apart, x then y.
+    node_px : int
+    notes : dict
+        ``nodes`` where the spline was evaluated, ``blended_fraction`` of the fleece
+        with a weight above 0, and ``skipped`` (why there is no correction) when none
+        was made.
+    """
+
+    def __init__(self, model: Deformation, correction: np.ndarray, node_px: int,
+                 notes: dict) -> None:
+        self.model = model
+        self.correction = np.asarray(correction, np.float32)
+        self.node_px = int(node_px)
+        self.notes = dict(notes)
+        self.name = f"{model.name}+spline"
+
+    def _correction_at(self, xy: np.ndarray) -> np.ndarray:
+        """The correction, bilinear between nodes (0 beyond the last node)."""
+        g = xy / self.node_px
+        _, ny, nx = self.correction.shape
+        x0 = np.clip(np.floor(g[:, 0]).astype(np.int64), 0, nx - 2)
+        y0 = np.clip(np.floor(g[:, 1]).astype(np.int64), 0, ny - 2)
+        fx = np.clip(g[:, 0] - x0, 0.0, 1.0)[None]
+        fy = np.clip(g[:, 1] - y0, 0.0, 1.0)[None]
+        c = self.correction
+        return ((c[:, y0, x0] * (1 - fx) + c[:, y0, x0 + 1] * fx) * (1 - fy)
+                + (c[:, y0 + 1, x0] * (1 - fx) + c[:, y0 + 1, x0 + 1] * fx) * fy).T
+
+    def transform(self, xy: np.ndarray) -> np.ndarray:
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        return self.model.transform(xy) + self._correction_at(xy)
+
+    def dense_map(self, shape, mask=None, *, scale: int = 1, step: int = 4):
+        map_x, map_y = self.model.dense_map(shape, mask, scale=scale, step=step)
+        if not self.correction.any():
+            return map_x, map_y
+        h, w = map_x.shape
+        k = int(scale)
+        # bilinear between nodes is separable: rows, then columns, as two matrix products
+        _, ny, nx = self.correction.shape
+        ry = _interpolation_matrix(np.arange(h) * (k / self.node_px), ny)
+        rx = _interpolation_matrix(np.arange(w) * (k / self.node_px), nx)
+        for out, c in zip((map_x, map_y), self.correction.astype(np.float64)):
+            out += (ry @ c @ rx.T).astype(np.float32)
+        return map_x, map_y
+
+
+def _interpolation_matrix(g: np.ndarray, n: int) -> np.ndarray:
+    """``(len(g), n)`` weights of linear interpolation at node coordinates ``g`` (as
+    :meth:`SplineBlend._correction_at` weighs them)."""
+    i0 = np.clip(np.floor(g).astype(np.int64), 0, n - 2)
+    f = np.clip(g - i0, 0.0, 1.0)
+    m = np.zeros((len(g), n))
+    rows = np.arange(len(g))
+    m[rows, i0] = 1.0 - f
+    m[rows, i0 + 1] += f
+    return m
+
+
+def model_of(deformation: Deformation) -> Deformation:
+    """The fitted model under a :class:`SplineBlend` (the deformation itself otherwise)."""
+    return deformation.model if isinstance(deformation, SplineBlend) else deformation
+
+
+def blend_spline(model: Deformation, before_xy: np.ndarray, after_xy: np.ndarray,
+                 before_mask: np.ndarray, *, disagreement: np.ndarray | None = None,
+                 removed: np.ndarray | None = None, neighbours: int = NEIGHBOURS,
+                 low: float = LOW_CONFIDENCE, reach_px: float = REACH_PX,
+                 thin_px: float = THIN_PX, node_px: int = NODE_PX) -> SplineBlend:
+    """:class:`SplineBlend` of a fitted model and the correspondences it was fitted to.
+
+    Parameters
+    ----------
+    model : Deformation
+        Fitted to ``before_xy -> after_xy``.
+    before_xy, after_xy : (N, 2) float
+        The correspondences with a weight above 0, in the order the fit had them.
+    before_mask : (H, W) bool
+        The before fleece: the correction is evaluated at nodes within ``node_px`` of it.
+    disagreement : float array, optional
+        The photometric refinement's forward-backward flow disagreement: with it the
+        fit confidence also has the photometric term
+        (:func:`~woolview.deform.support.flow_consistency`).
+    removed : bool array, optional
+        The model's removed wool (full resolution or on the support cells), for that term.
+    neighbours, low, reach_px, thin_px, node_px
+        See the module constants.
+
+    Returns
+    -------
+    SplineBlend
+        With no correction (``notes["skipped"]`` says why) when fewer than
+        ``neighbours`` cells hold a correspondence, or when the fit is sure everywhere.
+    """
+    from scipy.interpolate import RBFInterpolator  # ~0.07 s to import: only when used
+
+    mask = np.asarray(before_mask, bool)
+    h, w = mask.shape
+    p = np.asarray(before_xy, np.float64).reshape(-1, 2)
+    q = np.asarray(after_xy, np.float64).reshape(-1, 2)
+    ny, nx = -(-h // node_px) + 1, -(-w // node_px) + 1
+    correction = np.zeros((2, ny, nx), np.float32)
+    residuals = np.linalg.norm(model.transform(p) - q, axis=1) if len(p) else np.zeros(0)
+    support = fit_support((h, w), p, residuals, step=_SUPPORT_STEP)
+    confidence = support.confidence
+    if disagreement is not None:
+        confidence = confidence * flow_consistency(disagreement, (h, w), step=_SUPPORT_STEP,
+                                                   removed=removed)
+    weight = (np.clip(1.0 - confidence / low, 0.0, 1.0)
+              * np.clip(2.0 - support.distance / reach_px, 0.0, 1.0))
+    _, first = np.unique(np.floor(p / thin_px).astype(np.int64), axis=0, return_index=True)
+    first = np.sort(first)
+    if len(first) < neighbours:
+        return SplineBlend(model, correction, node_px, {
+            "nodes": 0, "blended_fraction": 0.0,
+            "skipped": f"{len(first)} correspondence cells, fewer than the spline's "
+                       f"{neighbours} neighbours"})
+    gy, gx = np.mgrid[0:ny, 0:nx]
+    nodes = np.column_stack([gx.ravel(), gy.ravel()]).astype(np.float64) * node_px
+    s = support.step
+    ci = np.clip((nodes // s).astype(np.int64), 0, [weight.shape[1] - 1, weight.shape[0] - 1])
+    node_w = weight[ci[:, 1], ci[:, 0]]
+    near_fleece = _near(mask, nodes, node_px)
+    use = (node_w > 0) & near_fleece
+    on_fleece = np.zeros(weight.shape, bool)
+    centres = mask[s // 2::s, s // 2::s]
+    on_fleece[:centres.shape[0], :centres.shape[1]] = centres
+    fleece_w = weight[on_fleece]
+    notes = {"nodes": int(use.sum()),
+             "blended_fraction": round(float(np.mean(fleece_w > 0)) if fleece_w.size else 0.0, 4)}
+    if not use.any():
+        return SplineBlend(model, correction, node_px, {**notes, "skipped": "the fit is sure "
+                                                        "everywhere"})
+    spline = RBFInterpolator(p[first], q[first] - p[first], neighbors=neighbours,
+                             kernel="thin_plate_spline")
+    at = nodes[use]
+    delta = (at + spline(at) - model.transform(at)) * node_w[use, None]
+    flat = correction.reshape(2, -1)
+    flat[:, use] = delta.T
+    return SplineBlend(model, correction, node_px, notes)
+
+
+def _near(mask: np.ndarray, nodes: np.ndarray, radius: int) -> np.ndarray:
+    """Whether each node lies within ``radius`` px (a square) of the mask."""
+    r = int(radius)
+    grown = cv2.dilate(mask.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8))
+    h, w = mask.shape
+    xi = np.clip(nodes[:, 0].astype(np.int64), 0, w - 1)
+    yi = np.clip(nodes[:, 1].astype(np.int64), 0, h - 1)
+    return grown[yi, xi] > 0
