@@ -40,6 +40,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 from _common import dataset_path, machine  # noqa: E402
 
+from woolview.deform import model_of  # noqa: E402
 from woolview.io import discover_dataset  # noqa: E402
 
 BAR_MS = 100.0
@@ -214,7 +215,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"machine: {machine()}")
     print(f"command: python3 benchmarks/bench_app_resolve.py {' '.join(argv or sys.argv[1:])}")
     print(f"pair {dp.name} {wd}x{h}, {len(m.matches)} matches, {len(handles)} handles, "
-          f"mesh {m.result.deformation.mesh.n_vertices} vertices; registration run in the "
+          f"mesh {model_of(m.result.deformation).mesh.n_vertices} vertices; registration run in the "
           f"app worker {run_s:.2f} s; window 1366x768; real mouse events, Move points mode")
     print(f"drag -> overlay + skirting line on screen ({args.drags} drags each)  "
           f"[bar: {BAR_MS:.0f} ms median]")

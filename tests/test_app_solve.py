@@ -13,6 +13,7 @@ from woolview.app.solve import SolveEngine, SolveRequest, display_scale
 from woolview.core.config import preset
 from woolview.core.errors import Cancelled, TooFewMatchesError
 from woolview.core.types import ImagePair
+from woolview.deform import model_of
 from woolview.fitting import map_wool
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
@@ -49,12 +50,12 @@ def test_display_map_is_the_full_map_subsampled():
     # the same registration viewed as a 2x image: masks, mesh and map scaled by 2
     import dataclasses
 
-    mesh = result.deformation.mesh
+    mesh = model_of(result.deformation).mesh
     from woolview.deform import ARAPDeformation
 
     deform2 = ARAPDeformation(dataclasses.replace(mesh, spacing=mesh.spacing * 2,
                                                   vertices=mesh.vertices * 2),
-                              result.deformation.deformed * 2)
+                              model_of(result.deformation).deformed * 2)
     bm = np.repeat(np.repeat(result.before_mask, 2, 0), 2, 1)
     r2 = dataclasses.replace(result, deformation=deform2, before_mask=bm,
                              after_mask=np.repeat(np.repeat(result.after_mask, 2, 0), 2, 1))
@@ -99,7 +100,7 @@ def test_move_resolves_warm_and_add_rebuilds():
                        np.vstack([m.after_xy, [[620.0, 250.0]]]),
                        m.before_xy, m.after_xy, False)
     added = engine.solve(req)
-    assert added.rebuilt and engine.deformation.solver.n_handles == len(m) + 1
+    assert added.rebuilt and model_of(engine.deformation).solver.n_handles == len(m) + 1
 
 
 def test_too_few_handles_and_cancel():

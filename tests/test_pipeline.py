@@ -7,6 +7,7 @@ from woolview.core.config import preset
 from woolview.core.errors import Cancelled, TooFewMatchesError
 from woolview.core.progress import CancelToken
 from woolview.core.types import Matches
+from woolview.deform import model_of
 from woolview.demo import _truth_from_pair, BundledSample, evaluate_on_sample
 from woolview.io import pair_from_arrays
 from woolview.pipeline import OPTIONAL_STAGES, STAGES, register
@@ -135,7 +136,9 @@ def test_dense_preset_honours_the_configured_model(method):
         "dense.bin_size": 4, "dense.search_radius": 16, "dense.search_step": 2,
         "dense.seed_rounds": 0})
     r = register(sp.image_pair(), cfg)
-    assert r.deformation.name == method and r.summary()["deformation"] == method
+    assert model_of(r.deformation).name == method
+    assert r.summary()["deformation"] == f"{method}+spline"  # the presets' spline blend
+    assert r.summary()["spline_blend"] == r.deformation.notes
     assert len(r.dense_matches) > 0
     assert set(r.correspondences.origin) == {"sparse", "dense"}
     assert r.confidence is not None and "refine" in r.stages  # with the flow term
@@ -184,9 +187,9 @@ def test_cells_near_the_tear_stretch_in_a_second_fit():
     rigid = register(pair, preset("sparse").with_overrides({"deform.tear_stretch_px": 0}))
     stretched = register(pair, "sparse")
     assert stretched.config.deform.tear_stretch_px > 0
-    zone = stretched.deformation.solver.stretch
+    zone = model_of(stretched.deformation).solver.stretch
     assert zone is not None and 0 < zone.mean() < 0.5
-    assert rigid.deformation.solver.stretch is None
+    assert model_of(rigid.deformation).solver.stretch is None
     line = {k: evaluate_on_sample(r, truth)["skirting_line_px"]["median"]
             for k, r in (("rigid", rigid), ("stretched", stretched))}
     iou = {k: mask_iou(r.removed, sp.removed) for k, r in (("rigid", rigid), ("stretched", stretched))}

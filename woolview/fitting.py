@@ -31,6 +31,7 @@ from .deform import (
     ARAPDeformation,
     Deformation,
     IdentityDeformation,
+    SplineBlend,
     blend_spline,
     fit_affine,
     fit_arap,
@@ -149,6 +150,8 @@ class RegistrationResult:
                 "skirting_line_length_px": line_length(self.skirting_line),
             },
             "stages": self.stages,
+            **({"spline_blend": self.deformation.notes}
+               if isinstance(self.deformation, SplineBlend) else {}),
             "seconds": {k: round(v, 4) for k, v in self.timings.items()},
             "total_seconds": round(sum(self.timings.values()), 4),
             "config": self.config.model_dump(mode="json"),

@@ -54,8 +54,10 @@ LAYER_HELP: dict[str, str] = {
     "removed": "Removed wool: before-photo wool that maps outside the after fleece",
     "confidence": "Confidence: how sure the registration is at each before pixel, red "
                   "(unsure) through yellow to green (sure); the skirting line is dashed "
-                  "magenta where it is below 0.5 (check those stretches by eye). Worked out "
-                  "in the background after each re-solve while this layer is on",
+                  "magenta where it is below 0.5 (check those stretches by eye). Below 0.5 "
+                  "the map follows a spline through the nearby correspondences rather than "
+                  "the mesh. Worked out in the background after each re-solve while this "
+                  "layer is on",
 }
 GLYPH_LEGEND = (
     "<span style='color:#9aa0a8'>● active handle &nbsp;○ inactive (ignored) &nbsp;"

@@ -1,20 +1,27 @@
 """Deformation models: each is fitted from matches and evaluable anywhere.
 
-Thin-plate splines (:mod:`.tps`, scipy.interpolate) and Embedded Deformation
-(:mod:`.embedded`) are imported on first use: the presets fit ARAP or an affine
-model, and ``scipy.interpolate`` alone takes ~0.07 s to import.
+The modules that need SciPy are imported on first use: ARAP and its mesh
+(:mod:`.arap`, :mod:`.mesh`, scipy.sparse and scipy.ndimage), thin-plate splines
+(:mod:`.tps`, scipy.interpolate, ~0.07 s to import alone) and Embedded Deformation
+(:mod:`.embedded`), so that the fit's support terms (:mod:`.support`) and the other
+light parts can be imported while another thread loads SciPy.
 """
 
 from __future__ import annotations
 
 from .._lazy import lazy_getattr
 from .affine import AffineDeformation, fit_affine
-from .arap import ARAPDeformation, ARAPSolver, build_arap_solver, fit_arap, stretch_at_tear
 from .base import Deformation, IdentityDeformation
-from .mesh import GridMesh, grid_mesh
 from .spline_blend import SplineBlend, blend_spline, model_of
 
 _LAZY = {
+    "ARAPDeformation": ".arap",
+    "ARAPSolver": ".arap",
+    "build_arap_solver": ".arap",
+    "fit_arap": ".arap",
+    "stretch_at_tear": ".arap",
+    "GridMesh": ".mesh",
+    "grid_mesh": ".mesh",
     "EmbeddedDeformation": ".embedded",
     "fit_embedded_deformation": ".embedded",
     "TPSDeformation": ".tps",

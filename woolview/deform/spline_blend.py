@@ -18,11 +18,11 @@ The blended map is ``model + weight * (spline - model)``; the correction is
 evaluated on nodes :data:`NODE_PX` apart and interpolated bilinearly, the same for
 :meth:`SplineBlend.transform` and :meth:`SplineBlend.dense_map`.
 
-Measured on the 15 shared pairs (the ``dense`` registrations of ``woolview eval
-... --held-out-models``, each fleece's classifier trained without it, the blend
-applied to their final correspondences at the markers): moved-marker p90 21.9 ->
-18.2 px on the unmarked photos and 24.1 -> 21.5 px as found, medians 5.16 -> 5.16 and
-9.24 -> 9.15 px; see the README for the whole registration.
+Measured on the 15 shared pairs (``woolview eval`` with each fleece's dense classifier
+trained without it; the README gives the command): ``dense`` moved-marker p90 23.9 ->
+21.7 px as found and 21.8 -> 18.2 px on the unmarked photos, the median unchanged
+(9.1, 5.1 -> 5.2 px); ``sparse`` 49.9 -> 48.8 and 47.7 -> 43.4 px; generated pairs
+unchanged.
 """
 
 from __future__ import annotations
