@@ -123,6 +123,31 @@ def test_too_few_correspondences_leave_the_model_and_say_so():
     np.testing.assert_array_equal(blend.transform(probe), model.transform(probe))
 
 
+def test_correspondences_on_one_line_leave_the_model_and_say_so():
+    """Manual handles along one line (the app) have no plane for a spline to fit."""
+    mask = np.ones((H, W), bool)
+    p = np.column_stack([np.linspace(20, 460, 40), np.full(40, 150.0)])
+    q = _stretch(p)
+    model = fit_affine(p, q, kind="rigid")
+    blend = blend_spline(model, p, q, mask)
+    assert blend.notes["nodes"] == 0 and blend.notes["flat_nodes"] > 0
+    assert not blend.correction.any()
+    # nearly on one line the spline's plane runs away (millions of px): left to the model
+    rng = np.random.default_rng(0)
+    for jitter in (1e-6, 1e-3, 1.0):
+        pj = p + np.column_stack([np.zeros(40), rng.normal(0, jitter, 40)])
+        b = blend_spline(fit_affine(pj, _stretch(pj), kind="rigid"), pj, _stretch(pj), mask)
+        assert b.notes["nodes"] == 0 and not b.correction.any()
+    # a real spread of matches beside such a line still gets its spline
+    wide = _grid(step=8, x1=240)
+    both = np.vstack([wide, p[p[:, 0] > 300]])
+    b = blend_spline(fit_affine(both, _stretch(both), kind="rigid"), both, _stretch(both), mask)
+    assert b.notes["nodes"] > 0
+    on_line = p[p[:, 0] > 320]
+    err = np.linalg.norm(b.transform(on_line) - _stretch(on_line), axis=1)
+    assert err.max() < 2.0
+
+
 def test_the_photometric_term_widens_the_blend():
     mask = np.ones((H, W), bool)
     p = _grid()

@@ -63,8 +63,10 @@ class SplineBlend(Deformation):
     node_px : int
     notes : dict
         ``nodes`` where the spline was evaluated, ``blended_fraction`` of the fleece
-        with a weight above 0, and ``skipped`` (why there is no correction) when none
-        was made.
+        with a weight above 0 (before any flat nodes are left out), ``flat_nodes`` left
+        to the model because their nearest correspondences lie nearly on one line (less
+        than ``THIN_PX / 2`` across it), and ``skipped`` (why there is no correction)
+        when none was made.
     """
 
     def __init__(self, model: Deformation, correction: np.ndarray, node_px: int,
@@ -151,7 +153,8 @@ def blend_spline(model: Deformation, before_xy: np.ndarray, after_xy: np.ndarray
     -------
     SplineBlend
         With no correction (``notes["skipped"]`` says why) when fewer than
-        ``neighbours`` cells hold a correspondence, or when the fit is sure everywhere.
+        ``neighbours`` cells hold a correspondence, when the fit is sure everywhere, or
+        when the correspondences nearest some unsure place lie on one line.
     """
     from scipy.interpolate import RBFInterpolator  # ~0.07 s to import: only when used
 
@@ -192,13 +195,44 @@ def blend_spline(model: Deformation, before_xy: np.ndarray, after_xy: np.ndarray
     if not use.any():
         return SplineBlend(model, correction, node_px, {**notes, "skipped": "the fit is sure "
                                                         "everywhere"})
-    spline = RBFInterpolator(p[first], q[first] - p[first], neighbors=neighbours,
-                             kernel="thin_plate_spline")
+    flat_sets = _flat_neighbourhoods(p[first], nodes[use], neighbours, thin_px / 2)
+    if flat_sets.any():
+        keep = np.flatnonzero(use)
+        use[keep[flat_sets]] = False
+        notes["flat_nodes"] = int(flat_sets.sum())
+        notes["nodes"] = int(use.sum())
     at = nodes[use]
-    delta = (at + spline(at) - model.transform(at)) * node_w[use, None]
+    try:
+        spline = RBFInterpolator(p[first], q[first] - p[first], neighbors=neighbours,
+                                 kernel="thin_plate_spline")
+        moved = at + spline(at)
+    except np.linalg.LinAlgError:
+        # some node's nearest correspondences lie on one line: no plane fits them
+        return SplineBlend(model, correction, node_px, {
+            **notes, "nodes": 0, "skipped": "the correspondences near some unsure place lie "
+                                            "on one line, so no spline fits them"})
+    delta = (moved - model.transform(at)) * node_w[use, None]
     flat = correction.reshape(2, -1)
     flat[:, use] = delta.T
     return SplineBlend(model, correction, node_px, notes)
+
+
+def _flat_neighbourhoods(points: np.ndarray, nodes: np.ndarray, k: int,
+                         min_spread: float) -> np.ndarray:
+    """Whether the ``k`` points nearest each node spread less than ``min_spread`` px (a
+    standard deviation) across their main direction: nearly on one line, where a
+    spline's plane is ill-determined and its values run away."""
+    from scipy.spatial import cKDTree
+
+    if len(nodes) == 0:
+        return np.zeros(0, bool)
+    _, idx = cKDTree(points).query(nodes, k=min(k, len(points)))
+    near = points[idx.reshape(len(nodes), -1)]
+    d = near - near.mean(axis=1, keepdims=True)
+    sxx, syy = (d[..., 0] ** 2).mean(axis=1), (d[..., 1] ** 2).mean(axis=1)
+    sxy = (d[..., 0] * d[..., 1]).mean(axis=1)
+    smallest = 0.5 * (sxx + syy) - np.sqrt(0.25 * (sxx - syy) ** 2 + sxy ** 2)
+    return np.sqrt(np.maximum(smallest, 0.0)) < min_spread
 
 
 def _near(mask: np.ndarray, nodes: np.ndarray, radius: int) -> np.ndarray:
