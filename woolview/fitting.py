@@ -73,6 +73,9 @@ class RegistrationResult:
         Every correspondence the deformation was fitted to, with its origin
         and weight (kept sparse matches first, then dense, physics, manual).
     deformation : Deformation
+        The fitted model, or with ``deform.unsure_spline`` a
+        :class:`~woolview.deform.SplineBlend` over it (:func:`~woolview.deform.model_of`
+        gives the model).
     map_x, map_y : (H, W) float32
         Where each before pixel is in the after photo; NaN outside the before fleece.
     removed : (H, W) bool
