@@ -78,7 +78,7 @@ class SplineBlend(Deformation):
         self.name = f"{model.name}+spline"
 
     def _correction_at(self, xy: np.ndarray) -> np.ndarray:
-        """The correction, bilinear between nodes (0 beyond the last node)."""
+        """The correction, bilinear between nodes (the edge nodes' beyond them)."""
         g = xy / self.node_px
         _, ny, nx = self.correction.shape
         x0 = np.clip(np.floor(g[:, 0]).astype(np.int64), 0, nx - 2)
