@@ -57,14 +57,11 @@ class FitSupport:
         Distance from the cell to the nearest correspondence, px (inf: none).
     confidence : (hs, ws) float32
         Support times agreement, in [0, 1].
-    cells : (N, 2) int64
-        The cell ``(column, row)`` of each correspondence.
     """
 
     step: int
     distance: np.ndarray
     confidence: np.ndarray
-    cells: np.ndarray
 
 
 def smooth_mean(values: np.ndarray, weights: np.ndarray, sigma: float
@@ -120,7 +117,7 @@ def fit_support(shape: tuple[int, int], before_xy: np.ndarray, residuals: np.nda
         np.add.at(acc_w, (cells[ok, 1], cells[ok, 0]), 1.0)
         mean_r, den = smooth_mean(acc_r / np.maximum(acc_w, 1e-6), acc_w, RESIDUAL_RADIUS_PX / k)
         conf = conf * np.where(den > 1e-4, np.exp(-mean_r / RESIDUAL_PX), 1.0)
-    return FitSupport(k, dist.astype(np.float32), conf.astype(np.float32), cells)
+    return FitSupport(k, dist.astype(np.float32), conf.astype(np.float32))
 
 
 def upsample_cells(values: np.ndarray, step: int, shape: tuple[int, int]) -> np.ndarray:
