@@ -135,3 +135,27 @@ def test_non_mesh_models_are_refitted():
     assert out.rebuilt and out.warped.shape[:2] == (257, 616)
     full = engine.solve(_request(rigid, gen=2, shift=(3.0, 0.0)))
     assert full.result is not None and full.result.deformation.name == "affine"
+
+
+def test_final_solves_place_the_spline_as_the_run_did():
+    """A re-solve blends the spline with the run's photometric disagreement, so an edit
+    does not change where the spline takes over by itself."""
+    import dataclasses
+
+    from woolview.fitting import fit
+
+    pair, result = _registered()
+    h, w = pair.shape
+    bad = np.full((h // 2, w // 2), 0.1, np.float32)
+    bad[:, : w // 4] = 8.0  # the flow disagrees on the left half of the fleece
+    run = fit(pair, result.matches, result.config, masks=(result.before_mask, result.after_mask),
+              disagreement=bad)
+    assert run.disagreement is bad
+    plain = fit(pair, result.matches, result.config, masks=(result.before_mask, result.after_mask))
+    with_flow = run.deformation.notes["blended_fraction"]
+    assert with_flow > plain.deformation.notes["blended_fraction"] + 0.05
+    engine = SolveEngine(pair, dataclasses.replace(result, deformation=run.deformation,
+                                                   disagreement=bad))
+    out = engine.solve(_request(result))
+    assert out.result.disagreement is bad
+    assert out.result.deformation.notes["blended_fraction"] == pytest.approx(with_flow, abs=0.01)

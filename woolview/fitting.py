@@ -95,6 +95,10 @@ class RegistrationResult:
         before fleece (:func:`woolview.refine.registration_confidence`).
         :func:`woolview.pipeline.register` fills it in; :func:`fit` leaves it None
         (the app's live re-solve does not pay for it).
+    disagreement : float array or None
+        The photometric refinement's forward-backward flow disagreement the fit was
+        given (:func:`fit`), kept so that re-solves of the same registration (the
+        app's) place the spline blend as the run did.
     """
 
     name: str
@@ -114,6 +118,7 @@ class RegistrationResult:
     inliers: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     stages: dict[str, dict] = field(default_factory=dict)
     confidence: np.ndarray | None = None
+    disagreement: np.ndarray | None = None
 
     @property
     def matches(self) -> Matches:
@@ -436,4 +441,5 @@ def fit(
         name=pair.name, config=config, before_mask=before_mask, after_mask=after_mask,
         correspondences=correspondences, deformation=deformation, map_x=wool.map_x,
         map_y=wool.map_y, removed=wool.removed, skirting_line=wool.skirting_line, timings=t,
+        disagreement=disagreement,
     )

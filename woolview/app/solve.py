@@ -4,8 +4,8 @@ Plain Python on top of the library (no Qt): :class:`SolveEngine` keeps the
 current deformation of a session and answers :class:`SolveRequest` s, which the
 app's solve worker sends it one at a time. Each solve is the library's own
 :func:`woolview.fitting.fit_and_map` warm-started from the current deformation
-(with the pipeline's second, stretching fit near the tear, left out of
-previews): moving a handle's after end re-solves the factorised ARAP system,
+(with the pipeline's second, stretching fit near the tear, and its spline where the
+fit is unsure, placed with the run's photometric disagreement, left out of previews): moving a handle's after end re-solves the factorised ARAP system,
 any other edit rebuilds it on the same mesh (``ARAPDeformation.refit``); other
 models are fitted anew.
 
@@ -181,7 +181,7 @@ class SolveEngine:
             iterations=self.preview_iterations if req.preview else dc.iterations,
             tol=PREVIEW_TOL if req.preview else dc.tol,
             scale=self.preview_scale if req.preview else 1, stretch=not req.preview,
-            timings=seconds, cancel=cancel)
+            disagreement=full.disagreement, timings=seconds, cancel=cancel)
         seconds["solve"] = seconds.pop("deform", time.perf_counter() - t)
         fitted, before = model_of(deformation), model_of(previous)
         reused = (isinstance(fitted, ARAPDeformation) and isinstance(before, ARAPDeformation)
