@@ -201,6 +201,8 @@ def blend_spline(model: Deformation, before_xy: np.ndarray, after_xy: np.ndarray
         use[keep[flat_sets]] = False
         notes["flat_nodes"] = int(flat_sets.sum())
         notes["nodes"] = int(use.sum())
+        if not use.any():
+            return SplineBlend(model, correction, node_px, notes)
     at = nodes[use]
     try:
         spline = RBFInterpolator(p[first], q[first] - p[first], neighbors=neighbours,
