@@ -135,6 +135,19 @@ def test_flow_disagreement_lowers_it_only_where_measured(sample):
     assert np.median(hit[ring]) < 0.1 and np.median(spared[ring]) > 0.8 and FLOW_EDGE_PX > 25
     np.testing.assert_allclose(spared[c[1], c[0]], conf[c[1], c[0]], atol=0.02)
 
+    # the disagreement on the cells the confidence reads it on (as a project keeps it)
+    # gives the same confidence, to the bit
+    from woolview.deform.support import disagreement_cells
+
+    cells = disagreement_cells(edge, (h, w))
+    assert cells.shape == (-(-h // 4), -(-w // 4)) and disagreement_cells(cells, (h, w)) is cells
+    for removed in (None, sample.removed):
+        again = confidence_map(sample.before_mask, sample.map_x, sample.map_y, m,
+                               disagreement=cells, removed=removed)
+        first = confidence_map(sample.before_mask, sample.map_x, sample.map_y, m,
+                               disagreement=edge, removed=removed)
+        assert np.array_equal(again, first, equal_nan=True)
+
 
 def test_line_confidence_per_vertex():
     h, w = 200, 300
@@ -226,6 +239,23 @@ def test_registration_confidence_of_a_fit(sample, fitted):
     assert np.isnan(conf[~result.before_mask]).all()
     kept = result.before_mask & ~result.removed
     assert np.median(conf[kept]) > 0.8
+
+    # a fit given the refinement's flow disagreement (a re-solve or re-fit of a refined
+    # run) keeps its photometric term without the refinement at hand
+    import dataclasses
+
+    h, w = result.before_mask.shape
+    flow = np.full((h // 2, w // 2), 0.1, np.float32)
+    flow[:, : w // 4] = 6.0
+    refitted = dataclasses.replace(result, disagreement=flow)
+    with_flow = registration_confidence(refitted)
+    from types import SimpleNamespace
+
+    expected = registration_confidence(result, refinement=SimpleNamespace(disagreement=flow))
+    assert np.array_equal(with_flow, expected, equal_nan=True)
+    left = kept.copy()
+    left[:, w // 3:] = False
+    assert np.median(with_flow[left]) < 0.1 < np.median(conf[left])
 
 
 def _npz_without(path, name):

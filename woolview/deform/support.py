@@ -25,7 +25,8 @@ import cv2
 import numpy as np
 
 __all__ = ["FLOW_EDGE_PX", "FLOW_PX", "LOW_CONFIDENCE", "RESIDUAL_PX", "RESIDUAL_RADIUS_PX", "SUPPORT_PX",
-           "FitSupport", "fit_support", "flow_consistency", "smooth_mean", "upsample_cells"]
+           "FitSupport", "disagreement_cells", "fit_support", "flow_consistency", "smooth_mean",
+           "upsample_cells"]
 
 SUPPORT_PX = 40.0
 """Distance to the nearest correspondence at which the support falls to 1/e."""
@@ -128,6 +129,40 @@ def upsample_cells(values: np.ndarray, step: int, shape: tuple[int, int]) -> np.
     return full[:shape[0], :shape[1]]
 
 
+def disagreement_cells(disagreement: np.ndarray, shape: tuple[int, int], *,
+                       step: int = 4) -> np.ndarray:
+    """The flow's disagreement on cells of ``step`` px, as :func:`flow_consistency`
+    reads it: the mean of each cell's measured pixels, NaN where under half were.
+
+    Parameters
+    ----------
+    disagreement : (h, w) float
+        In full-resolution px, NaN where not measured, at any resolution.
+    shape : (H, W)
+        Of the full-resolution before photo.
+    step : int
+
+    Returns
+    -------
+    (ceil(H / step), ceil(W / step)) float32
+        ``disagreement`` itself (as float32) when it is already on those cells, so
+        that :func:`flow_consistency` of the cells equals that of the raster.
+    """
+    h, w = shape
+    k = int(step)
+    hs, ws = -(-h // k), -(-w // k)
+    d = np.asarray(disagreement, np.float32)
+    if d.ndim != 2:
+        raise ValueError(f"the flow disagreement must be a 2-D raster, got shape {d.shape}")
+    if d.shape == (hs, ws):
+        return d
+    finite = np.isfinite(d)
+    d = cv2.resize(np.where(finite, d, 0.0).astype(np.float32), (ws, hs),
+                   interpolation=cv2.INTER_AREA)
+    m = cv2.resize(finite.astype(np.float32), (ws, hs), interpolation=cv2.INTER_AREA)
+    return np.where(m > 0.5, d / np.maximum(m, 1e-6), np.nan).astype(np.float32)
+
+
 def flow_consistency(disagreement: np.ndarray, shape: tuple[int, int], *, step: int = 4,
                      removed: np.ndarray | None = None) -> np.ndarray:
     """Photometric consistency on cells of ``step`` px: ``exp(-(e / FLOW_PX)^2)`` of the
@@ -149,13 +184,7 @@ def flow_consistency(disagreement: np.ndarray, shape: tuple[int, int], *, step: 
     h, w = shape
     k = int(step)
     hs, ws = -(-h // k), -(-w // k)
-    d = np.asarray(disagreement, np.float32)
-    if d.shape != (hs, ws):
-        finite = np.isfinite(d)
-        d = cv2.resize(np.where(finite, d, 0.0).astype(np.float32), (ws, hs),
-                       interpolation=cv2.INTER_AREA)
-        m = cv2.resize(finite.astype(np.float32), (ws, hs), interpolation=cv2.INTER_AREA)
-        d = np.where(m > 0.5, d / np.maximum(m, 1e-6), np.nan)
+    d = disagreement_cells(disagreement, shape, step=k)
     if removed is not None and np.any(removed):
         gone = np.asarray(removed, bool)
         if gone.shape != (hs, ws):

@@ -163,7 +163,9 @@ def registration_confidence(result: "RegistrationResult", *,
     result : RegistrationResult
         Its map, fleece mask and correspondences (with their effective weights).
     refinement : FlowRefinement, optional
-        The photometric refinement of the same registration, for the consistency term.
+        The photometric refinement of the same registration, for the consistency term;
+        without it the flow disagreement the result was fitted with
+        (``result.disagreement``: a re-solve or re-fit of a refined run keeps it).
     """
     from ..fitting import correspondence_weights
 
@@ -177,7 +179,8 @@ def registration_confidence(result: "RegistrationResult", *,
                                    - result.correspondences.after_xy[use], axis=1)
     return confidence_map(
         result.before_mask, result.map_x, result.map_y, result.correspondences,
-        weights=weights, disagreement=None if refinement is None else refinement.disagreement,
+        weights=weights,
+        disagreement=result.disagreement if refinement is None else refinement.disagreement,
         removed=result.removed, residuals=residuals)
 
 
