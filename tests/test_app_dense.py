@@ -265,7 +265,11 @@ def test_save_and_reopen_keeps_the_dense_rows(qtbot, window, tmp_path):
     r = m.result
     assert set(r.timings) == set(FIT_STAGES) and "solve" not in m.output.seconds
     assert_same_correspondences(r.correspondences, ref.correspondences, atol=SAVED_XY_ATOL)
-    again = fit(sample_pair(), pj.load_project(path).matches.handles(), DENSE)
+    reopened = pj.load_project(path)
+    assert reopened.flow_disagreement is not None  # the run's refinement, to place the spline
+    assert np.array_equal(m.session.disagreement, reopened.flow_disagreement, equal_nan=True)
+    again = fit(sample_pair(), reopened.matches.handles(), DENSE,
+                disagreement=reopened.flow_disagreement)
     assert np.array_equal(r.map_x, again.map_x, equal_nan=True)
     assert np.array_equal(r.map_y, again.map_y, equal_nan=True)
     assert map_difference(r, ref) <= REFIT_MAP_ATOL

@@ -293,3 +293,45 @@ def test_display_settings_and_report_counts_survive_a_reopen(qtbot, window, tmp_
     assert window.save_project()  # saving the re-fit keeps the run's counts too
     saved = json.loads(path.read_text())["summary"]["counts"]
     assert saved["features_before"] == run_counts["features_before"]
+
+
+def test_refit_and_reopen_keep_the_runs_flow_disagreement(qtbot, window, tmp_path):
+    """Re-fit to the correspondences, and the re-fit of the reopened project, place the
+    spline blend with the run's photometric disagreement, as the run did."""
+    import dataclasses
+
+    from tests.test_app_helpers import sample_result
+    from woolview.fitting import fit
+
+    base = sample_result()
+    h, w = base.before_mask.shape
+    flow = np.full((h // 2, w // 2), 0.1, np.float32)
+    flow[:, : w // 4] = 8.0  # the flow disagrees on the left of the fleece
+    assert window.open_pair(SAMPLE / "before.png", SAMPLE / "after.png", name="sample")
+    with qtbot.waitSignal(window.taskFinished, timeout=20000):  # marker detection
+        pass
+    pair = window.model.session.pair
+    fitted = fit(pair, base.matches, base.config, masks=(base.before_mask, base.after_mask),
+                 disagreement=flow)
+    run = dataclasses.replace(fitted, putative=base.putative, inliers=base.inliers,
+                              features_before=base.features_before,
+                              features_after=base.features_after)
+    share = run.deformation.notes["blended_fraction"]
+    window.tasks.apply_run(run)
+    qtbot.waitUntil(lambda: window.model.output is not None, timeout=10000)
+
+    with qtbot.waitSignal(window.runFinished, timeout=30000):
+        assert window.start_refit() is not None
+    m = window.model
+    assert m.result is not run and m.result.disagreement is flow
+    assert m.result.deformation.notes["blended_fraction"] == pytest.approx(share, abs=1e-9)
+
+    path = tmp_path / "flow.woolview"
+    assert window.save_project(path)
+    assert window.close_session()
+    with qtbot.waitSignal(window.runFinished, timeout=30000):  # the re-fit
+        assert window.open_project(path)
+    r = window.model.result
+    assert r.disagreement is not None and r.disagreement.shape == (-(-h // 4), -(-w // 4))
+    assert r.deformation.notes["blended_fraction"] == pytest.approx(share, abs=1e-9)
+    assert np.array_equal(r.map_x, run.map_x, equal_nan=True)

@@ -159,3 +159,59 @@ def test_final_solves_place_the_spline_as_the_run_did():
     out = engine.solve(_request(result))
     assert out.result.disagreement is bad
     assert out.result.deformation.notes["blended_fraction"] == pytest.approx(with_flow, abs=0.01)
+
+
+def test_a_refit_and_a_reopened_project_place_the_spline_as_the_run_did(tmp_path):
+    """The app's re-fit (Ctrl+Shift+R, and the re-fit of a reopened project) fits the
+    table with the run's flow disagreement, which the project keeps."""
+    import dataclasses
+
+    from woolview import project as pj
+    from woolview.app import jobs
+    from woolview.app.session import Session
+    from woolview.core.tables import MatchTable
+    from woolview.fitting import fit
+
+    pair, result = _registered()
+    h, w = pair.shape
+    bad = np.full((h // 2, w // 2), 0.1, np.float32)
+    bad[:, : w // 4] = 8.0
+    masks = (result.before_mask, result.after_mask)
+    run = dataclasses.replace(
+        fit(pair, result.matches, result.config, masks=masks, disagreement=bad),
+        putative=result.putative, inliers=result.inliers)
+    session = Session(pair, result.config, MatchTable.from_result(run), result=run)
+    assert session.disagreement is bad
+    share = run.deformation.notes["blended_fraction"]
+
+    refitted = jobs.refit(pair, session.matches, session.config, disagreement=session.disagreement)
+    assert refitted.disagreement is bad
+    assert refitted.deformation.notes["blended_fraction"] == pytest.approx(share, abs=1e-9)
+    plain = jobs.refit(pair, session.matches, session.config)
+    assert plain.deformation.notes["blended_fraction"] < share - 0.05
+
+    path = pj.save_project(tmp_path / "p", session.to_project())
+    back = pj.load_project(path)
+    assert back.flow_disagreement.shape == (-(-h // 4), -(-w // 4))  # the cells the fit reads
+    reopened = Session(pair, back.config, back.matches, saved_disagreement=back.flow_disagreement)
+    assert reopened.disagreement is back.flow_disagreement
+    again = jobs.refit(pair, reopened.matches, reopened.config, disagreement=reopened.disagreement)
+    assert np.array_equal(again.map_x, refitted.map_x, equal_nan=True)
+    assert np.array_equal(again.map_y, refitted.map_y, equal_nan=True)
+    # once the re-fit is the session's result, its disagreement goes on to the next save
+    reopened.result = again
+    assert reopened.disagreement is back.flow_disagreement
+
+
+def test_a_saved_flow_disagreement_must_fit_the_photos():
+    from woolview.app.project_fields import clean_disagreement
+
+    cells = np.zeros((257, 616), np.float32)
+    assert clean_disagreement(None, (1028, 2464)) == (None, [])
+    assert clean_disagreement(cells, (1028, 2464))[0] is cells
+    assert clean_disagreement(np.zeros((514, 1232), np.float32), (1028, 2464))[0] is not None
+    for shape in ((1028, 2464), (514, 1232)):  # another pair's, or photos resized
+        got, why = clean_disagreement(np.zeros((300, 300), np.float32), shape)
+        assert got is None and "does not fit" in why[0] and "without it" in why[0]
+    got, why = clean_disagreement(cells, (257 * 2, 616 * 2 // 3))
+    assert got is None and len(why) == 1

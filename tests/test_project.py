@@ -248,3 +248,62 @@ def test_weights_round_trip_and_schema_1_migrates(tmp_path):
     back = pj.load_project(path)
     assert list(back.matches.weight) == [1.0] * 4
     assert list(back.matches.origin) == list(t.origin)
+
+
+def _raster():
+    d = np.full((9, 13), np.nan, np.float32)
+    d[2:7, 3:11] = np.random.default_rng(0).gamma(0.5, 1.0, (5, 8)).astype(np.float32)
+    d[4, 5] = 0.0
+    return d
+
+
+def test_flow_disagreement_round_trips_exactly(tmp_path):
+    before, after = _images(tmp_path)
+    d = _raster()
+    path = pj.save_project(tmp_path / "p", Project(before, after, flow_disagreement=d))
+    doc = json.loads(path.read_text())
+    assert doc["flow_disagreement"]["shape"] == [9, 13]
+    back = pj.load_project(path).flow_disagreement
+    assert back.dtype == np.float32 and back.shape == d.shape
+    assert np.array_equal(back, d, equal_nan=True)
+    # none saved, or a file from before the field existed: None
+    pj.save_project(path, Project(before, after))
+    assert json.loads(path.read_text())["flow_disagreement"] is None
+    doc.pop("flow_disagreement")
+    path.write_text(json.dumps(doc))
+    assert pj.load_project(path).flow_disagreement is None
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda r: {**r, "data": "not base64!"}, "not base64 of zlib"),
+    (lambda r: {**r, "data": "aGVsbG8="}, "not base64 of zlib"),  # base64, not zlib
+    (lambda r: {**r, "shape": [9, 12]}, "does not hold 9 x 12 float32 values"),
+    (lambda r: {**r, "shape": [9, 14]}, "does not hold 9 x 14 float32 values"),
+    (lambda r: {**r, "shape": [117]}, "shape must be \\[rows, columns\\]"),
+    (lambda r: {**r, "shape": [0, 13]}, "shape must be"),
+    (lambda r: {**r, "shape": [1 << 14, 1 << 14]}, "shape must be"),
+    (lambda r: {**r, "dtype": "float64"}, "flow_disagreement.dtype"),
+    (lambda r: {k: v for k, v in r.items() if k != "data"}, "'flow_disagreement.data' is missing"),
+    (lambda r: [1, 2], "flow_disagreement: must be an object"),
+    (lambda r: pj.RasterDoc.encode(np.array([[1.0, -0.5]])), "non-negative or NaN"),
+    (lambda r: pj.RasterDoc.encode(np.array([[1.0, np.inf]])), "non-negative or NaN"),
+])
+def test_damaged_flow_disagreement_is_a_project_error(tmp_path, change, message):
+    before, after = _images(tmp_path)
+    path = pj.save_project(tmp_path / "p", Project(before, after, flow_disagreement=_raster()))
+    doc = json.loads(path.read_text())
+    doc["flow_disagreement"] = change(doc["flow_disagreement"])
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ProjectError, match=message) as err:
+        pj.load_project(path)
+    assert "flow_disagreement" in str(err.value)
+
+
+def test_flow_disagreement_that_inflates_past_its_shape_is_refused_early():
+    import base64
+    import zlib
+
+    bomb = base64.b64encode(zlib.compress(bytes(64 << 20), 9)).decode()  # 64 MB of zeros
+    with pytest.raises(ProjectError, match="does not hold 2 x 2 float32 values"):
+        pj.validate_document({"schema": pj.SCHEMA, "images": {"before": "b.png", "after": "a.png"},
+                              "flow_disagreement": {"shape": [2, 2], "data": bomb}})

@@ -3,8 +3,10 @@
 A project holds everything needed to pick a session up again: the image paths,
 the registration configuration, every correspondence with its origin, filter
 verdict, active flag and whether it was edited by hand, the markers and their
-pairing, and a summary of the last result. Maps and masks are not stored: they
-are recomputed from the images and the correspondences.
+pairing, the photometric refinement's flow disagreement, and a summary of the last
+result. Maps and masks are not stored: they are recomputed from the images, the
+correspondences and the disagreement (which places the spline blend where the fit is
+unsure, as the run did).
 
 Files are written atomically. (The desktop app keeps autosave copies and the
 recent-projects list: :mod:`woolview.app.state`.)
@@ -21,7 +23,14 @@ Layout (``schema`` 2)::
      "matches": {"columns": [...MATCH_COLUMNS], "rows": [[...], ...]},
      "markers": {"before": [[x, y, colour], ...], "after": [[x, y, colour], ...],
                  "pairs": [[before_id, after_id], ...]} | null,
+     "flow_disagreement": {"shape": [h, w], "dtype": "float32",
+                           "data": base64 of the zlib-compressed raster} | null,
      "summary": {...} | null, "ui": {...}, "autosave_of": abs path | null}
+
+``flow_disagreement`` (optional: absent from files written before it existed,
+which older readers ignore) is the refinement's forward-backward disagreement on the
+cells the fit reads it on (:func:`woolview.deform.support.disagreement_cells`),
+little-endian, NaN where it was not measured.
 
 Paths are stored relative to the project's folder (so a project moves with its
 images) and absolute (so it still opens when moved alone).
@@ -37,10 +46,13 @@ wrong comes out as one :class:`ProjectError` naming the field.
 
 from __future__ import annotations
 
+import base64
+import binascii
 import json
 import math
 import os
 import re
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -70,6 +82,8 @@ MAX_DEPTH = 32
 """Deepest nesting of lists and objects read (a project's own layout is 4 deep)."""
 MAX_COORDINATE = 1e7
 """Largest magnitude of a correspondence or marker coordinate, px."""
+MAX_RASTER_CELLS = 1 << 26
+"""Most values of a raster read (the flow disagreement; a 2464 x 1028 pair has 158,000)."""
 
 
 class ProjectError(WoolviewError):
@@ -199,6 +213,49 @@ class MarkersDoc(_Strict):
         return self
 
 
+class RasterDoc(_Strict):
+    """A float32 raster: ``{"shape": [h, w], "dtype": "float32", "data": base64}``,
+    the data the zlib-compressed little-endian values (NaN allowed, not inf or < 0)."""
+
+    shape: list[int]
+    dtype: Literal["float32"] = "float32"
+    data: str
+
+    @model_validator(mode="after")
+    def _decodes(self) -> "RasterDoc":
+        self.values()
+        return self
+
+    def values(self) -> np.ndarray:
+        """The raster (raises ValueError naming what is wrong)."""
+        if len(self.shape) != 2 or min(self.shape) < 1 or math.prod(self.shape) > MAX_RASTER_CELLS:
+            raise ValueError(f"shape must be [rows, columns], at most {MAX_RASTER_CELLS} values, "
+                             f"got {_short(self.shape)}")
+        expected = math.prod(self.shape) * 4
+        try:
+            packed = base64.b64decode(self.data, validate=True)
+            inflate = zlib.decompressobj()
+            raw = inflate.decompress(packed, expected + 1)
+        except (binascii.Error, zlib.error, ValueError):
+            raise ValueError("data is not base64 of zlib-compressed values") from None
+        if len(raw) != expected or inflate.unconsumed_tail or not inflate.eof:
+            raise ValueError(f"data does not hold {self.shape[0]} x {self.shape[1]} float32 values")
+        values = np.frombuffer(raw, "<f4").reshape(self.shape).astype(np.float32)
+        finite = np.isfinite(values)
+        if np.isinf(values).any() or (values[finite] < 0).any():
+            raise ValueError("values must be non-negative or NaN")
+        return values
+
+    @classmethod
+    def encode(cls, values: np.ndarray) -> dict[str, Any]:
+        """The document of a 2-D raster (written as float32)."""
+        a = np.ascontiguousarray(values, "<f4")
+        if a.ndim != 2:
+            raise ValueError(f"a raster must be 2-D, got shape {a.shape}")
+        return {"shape": list(a.shape), "dtype": "float32",
+                "data": base64.b64encode(zlib.compress(a.tobytes(), 6)).decode("ascii")}
+
+
 class ProjectDocument(_Strict):
     """A project file (schema :data:`SCHEMA`, after migration), as read."""
 
@@ -209,6 +266,7 @@ class ProjectDocument(_Strict):
     config: dict[str, Any] | None = None
     matches: MatchesDoc | None = None
     markers: MarkersDoc | None = None
+    flow_disagreement: RasterDoc | None = None
     summary: dict[str, Any] | None = None
     ui: dict[str, Any] | None = None
     autosave_of: str | None = None
@@ -332,6 +390,9 @@ class Project:
     ui: dict[str, Any] = field(default_factory=dict)
     autosave_of: Path | None = None
     """For an autosave: the project it belongs to (None for an unsaved session)."""
+    flow_disagreement: np.ndarray | None = None
+    """The photometric refinement's flow disagreement the correspondences were fitted
+    with (:attr:`woolview.fitting.RegistrationResult.disagreement`; None: not refined)."""
 
     def to_json(self, folder: Path | None = None) -> dict[str, Any]:
         """The project document, with paths relative to ``folder`` where possible."""
@@ -351,6 +412,8 @@ class Project:
             "config": self.config.model_dump(),
             "matches": self.matches.to_json(),
             "markers": None if self.markers is None else self.markers.to_json(),
+            "flow_disagreement": (None if self.flow_disagreement is None
+                                  else RasterDoc.encode(self.flow_disagreement)),
             "summary": _jsonable(self.summary),
             "ui": _jsonable(self.ui),
             "autosave_of": None if self.autosave_of is None else str(self.autosave_of),
@@ -390,6 +453,8 @@ class Project:
             config=config, matches=matches, markers=markers, marker_images=marker_images,
             summary=parsed.summary, ui=dict(parsed.ui or {}),
             autosave_of=Path(autosave_of) if autosave_of else None,
+            flow_disagreement=(None if parsed.flow_disagreement is None
+                               else parsed.flow_disagreement.values()),
         )
 
     def missing_images(self) -> list[tuple[str, Path]]:

@@ -20,7 +20,7 @@ from .pair_list import PairList
 from .pair_loading import load_app_pair, photo_sizes, size_factor
 from .panels import RunPanel
 from .places import Places
-from .project_fields import clean_summary, clean_ui
+from .project_fields import clean_disagreement, clean_summary, clean_ui
 from .prompts import Prompts
 from .session import Session
 from .task_controller import TaskController
@@ -202,8 +202,11 @@ class FileController(QObject):
             if images and any(not Path(p).is_file() for p in images.values()):
                 images = None
             summary, damaged = clean_summary(project.summary)
+            flow, unfit = clean_disagreement(project.flow_disagreement, pair.shape)
             session = Session(pair, project.config, project.matches, project.markers, images,
-                              project_path=project_path, summary=summary)
+                              project_path=project_path, summary=summary,
+                              saved_disagreement=flow)
+            damaged += unfit
             self.run_panel.set_config(project.config)
         session.resized, session.resize_factor = resize, factor
         self.model.set_session(session)

@@ -32,15 +32,18 @@ def run_registration(pair: ImagePair, config: RegistrationConfig,
 
 def refit(pair: ImagePair, table: MatchTable, config: RegistrationConfig,
           progress: ProgressCallback | None = None,
-          cancel: CancelArg = None) -> RegistrationResult:
+          cancel: CancelArg = None, *,
+          disagreement: np.ndarray | None = None) -> RegistrationResult:
     """A registration from the session's active correspondences (a reopened
     project): ``woolview.fitting.fit``, no feature detection.
 
     The result's ``putative`` and ``inliers`` are the table's sparse rows and
     the filter's verdict on them, as the run that made the table had them, so
-    that its summary counts what the table holds.
+    that its summary counts what the table holds. ``disagreement`` is the flow
+    disagreement of the run that made the table (:attr:`Session.disagreement`).
     """
-    result = fit(pair, table.handles(), config, progress=progress, cancel=cancel)
+    result = fit(pair, table.handles(), config, disagreement=disagreement,
+                 progress=progress, cancel=cancel)
     sparse = np.flatnonzero(table.origin == "sparse")
     result.putative = Matches(table.before_xy[sparse], table.after_xy[sparse],
                               table.score[sparse], table.origin[sparse], table.weight[sparse])

@@ -1,6 +1,6 @@
 """The parts of a project document that only the app reads: ``ui`` and what it
 uses of ``summary``, checked field by field (the library's schema takes them as
-free-form objects).
+free-form objects), and whether the saved flow disagreement fits the photos.
 
 A damaged field is dropped with a one-line reason; the rest of the project
 opens. Plain Python, no Qt.
@@ -11,7 +11,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["OVERLAY_MODES", "RESIZE_SIDES", "clean_summary", "clean_ui"]
+import numpy as np
+
+__all__ = ["OVERLAY_MODES", "RESIZE_SIDES", "clean_disagreement", "clean_summary", "clean_ui"]
 
 OVERLAY_MODES = ("blend", "checker", "flicker")
 RESIZE_SIDES = ("before", "after")
@@ -100,3 +102,17 @@ def clean_summary(summary: Any) -> tuple[dict[str, Any] | None, list[str]]:
                              if type(v) is int or (isinstance(v, dict) and k.endswith("origin"))
                              or (type(v) is float and math.isfinite(v))}
     return out, problems
+
+
+def clean_disagreement(disagreement: np.ndarray | None, shape: tuple[int, int]
+                       ) -> tuple[np.ndarray | None, list[str]]:
+    """A project's flow disagreement if it fits photos of ``shape`` (H, W): a raster
+    no larger than the photos with their proportions (within 2 %), else None and why."""
+    if disagreement is None:
+        return None, []
+    h, w = disagreement.shape
+    big_h, big_w = shape
+    if h <= big_h and w <= big_w and abs((h / w) / (big_h / big_w) - 1.0) <= 0.02:
+        return disagreement, []
+    return None, [f"the saved flow disagreement ({h} x {w}) does not fit the {big_h} x {big_w} "
+                  "photos, so the re-fit places the spline without it"]

@@ -11,6 +11,7 @@ import numpy as np
 from ..core.config import RegistrationConfig, preset
 from ..core.tables import MarkerTable, MatchTable
 from ..core.types import ImagePair
+from ..deform.support import disagreement_cells
 from ..fitting import RegistrationResult
 from ..io.dataset import DatasetPair
 from ..project import Project
@@ -41,6 +42,17 @@ class Session:
     """Which photo was resized to the other's size when the pair opened ("before", "after")."""
     resize_factor: float = 1.0
     """How much that photo was scaled (2.0: doubled)."""
+    saved_disagreement: np.ndarray | None = None
+    """The flow disagreement a reopened project was saved with (see :attr:`disagreement`)."""
+
+    @property
+    def disagreement(self) -> np.ndarray | None:
+        """The photometric refinement's flow disagreement the session's correspondences
+        are fitted with: the latest result's, else the reopened project's. A re-fit
+        passes it on, so that the spline blend is placed as the run placed it."""
+        if self.result is not None:
+            return self.result.disagreement
+        return self.saved_disagreement
 
     @property
     def marker_scale(self) -> tuple[float, float]:
@@ -93,10 +105,14 @@ class Session:
         summary = self.report()
         if summary is not None:
             summary = {k: v for k, v in summary.items() if k != "config"}
+        disagreement = self.disagreement
+        if disagreement is not None:
+            disagreement = disagreement_cells(disagreement, self.shape)
         return Project(
             before=self.pair.before_path, after=self.pair.after_path, name=self.pair.name,
             config=self.config, matches=self.matches.copy(),
             markers=None if self.markers is None else self.markers.copy(),
             marker_images=self.marker_images, summary=summary,
             ui={**(ui or {}), **({"resize": self.resized} if self.resized else {})},
+            flow_disagreement=disagreement,
         )

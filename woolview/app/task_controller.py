@@ -103,9 +103,10 @@ class TaskController(QObject):
         s = self.model.session
         if s is None or self.run_task is not None:
             return None
-        pair, table, cfg = s.pair, s.matches.copy(), s.config
+        pair, table, cfg, flow = s.pair, s.matches.copy(), s.config, s.disagreement
         return self._start_run_task(
-            "refit", lambda p, c: jobs.refit(pair, table, cfg, p, c), self.apply_refit,
+            "refit", lambda p, c: jobs.refit(pair, table, cfg, p, c, disagreement=flow),
+            self.apply_refit,
             "Fitting to the correspondences", FIT_STAGES)
 
     def _start_run_task(self, name: str, fn: TaskFn, on_finished: Callable[[Any], None],
