@@ -345,6 +345,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "sparse": {
         "filter.method": "arap",
+        "filter.k": 5,
         "filter.pruned_rounds": 1,
         "deform.method": "arap",
         "deform.unsure_spline": True,
@@ -368,7 +369,8 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 """Named thesis variants: ``rigid`` = SIFT + RANSAC + affine; ``sparse`` = SIFT +
 ARAP filter + ARAP deformation (chapter 3 with the section 4.6 deformation), the filter
-run once more over the matches it pruned (:func:`woolview.filtering.refilter_pruned`),
+judging each match by its 5 nearest matches (8 elsewhere) and run once more over the
+matches it pruned (:func:`woolview.filtering.refilter_pruned`),
 and where the fit is unsure the map follows a local spline through the matches
 (:mod:`woolview.deform.spline_blend`; in ``dense`` and ``physics`` too);
 ``dense`` = SIFT + ARAP filter (one round) + ARAP deformation + the sparse-to-dense
