@@ -204,3 +204,22 @@ def test_console_run_skips_only_a_clean_shutdown(tmp_path, monkeypatch):
         assert proc.returncode == 0, proc.stderr
         assert proc.stdout.rstrip().splitlines()[-1].startswith(f"wrote {out}/")
         assert load_result(out).manifest["files"]
+
+
+def test_register_says_how_much_of_the_line_is_unsure():
+    from woolview.cli import summary_line
+
+    summary = {"counts": {"kept_matches": 90, "putative_matches": 100, "removed_fraction": 0.1,
+                          "skirting_line_length_px": 512.4},
+               "stages": {"confidence": {"skirting_line_low_fraction": 0.375}},
+               "total_seconds": 2.5}
+    assert summary_line("p", summary) == (
+        "p: 90/100 matches kept, 10.0% of the fleece removed, skirting line 512 px "
+        "(38% of it unsure: dashed in overlay.png), 2.50 s")
+    summary["stages"]["confidence"]["skirting_line_low_fraction"] = 0.0
+    assert "unsure" not in summary_line("p", summary)
+    summary["stages"] = {}  # a result without a confidence
+    summary["counts"]["dense_matches"] = 7
+    assert summary_line("p", summary) == (
+        "p: 90/100 matches kept + 7 dense, 10.0% of the fleece removed, skirting line 512 px, "
+        "2.50 s")

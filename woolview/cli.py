@@ -251,17 +251,24 @@ def register(
         with _output_folder(out, inputs=(before, after)):
             pair = loading.result()
             result, paths = _run(pair, cfg, out, quiet)
-    s = result.summary()
-    c = s["counts"]
-    dense = f" + {c['dense_matches']} dense" if c.get("dense_matches") else ""
-    out_console.print(
-        f"{pair.name}: {c['kept_matches']}/{c['putative_matches']} matches kept{dense}, "
-        f"{100 * c['removed_fraction']:.1f}% of the fleece removed, "
-        f"skirting line {c['skirting_line_length_px']:.0f} px, {s['total_seconds']:.2f} s"
-    )
+    out_console.print(summary_line(pair.name, result.summary()))
     names = [p.name for p in paths.values()] + ["manifest.json"]
     out_console.print(f"wrote {out}/ ({', '.join(names)})")
     _nothing_left_to_do()
+
+
+def summary_line(name: str, summary: dict) -> str:
+    """The one line ``register`` prints about a result (``RegistrationResult.summary()``):
+    matches, removed share, the skirting line and how much of it is unsure, seconds."""
+    c = summary["counts"]
+    dense = f" + {c['dense_matches']} dense" if c.get("dense_matches") else ""
+    unsure = (summary.get("stages", {}).get("confidence") or {}).get("skirting_line_low_fraction")
+    doubt = (f" ({100 * unsure:.0f}% of it unsure: dashed in overlay.png)"
+             if isinstance(unsure, float) and unsure > 0 else "")
+    return (f"{name}: {c['kept_matches']}/{c['putative_matches']} matches kept{dense}, "
+            f"{100 * c['removed_fraction']:.1f}% of the fleece removed, "
+            f"skirting line {c['skirting_line_length_px']:.0f} px{doubt}, "
+            f"{summary['total_seconds']:.2f} s")
 
 
 @app.command()
