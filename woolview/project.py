@@ -60,7 +60,15 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from .core.atomic import atomic_write_json
 from .core.config import MAX_ORIGIN_WEIGHT, RegistrationConfig, preset
@@ -220,14 +228,19 @@ class RasterDoc(_Strict):
     shape: list[int]
     dtype: Literal["float32"] = "float32"
     data: str
+    _values: np.ndarray = PrivateAttr()
 
     @model_validator(mode="after")
     def _decodes(self) -> "RasterDoc":
-        self.values()
+        self._values = self._decode()
         return self
 
     def values(self) -> np.ndarray:
-        """The raster (raises ValueError naming what is wrong)."""
+        """The raster, decoded and checked once when the document was read."""
+        return self._values
+
+    def _decode(self) -> np.ndarray:
+        """The raster from ``data`` (raises ValueError naming what is wrong)."""
         if len(self.shape) != 2 or min(self.shape) < 1 or math.prod(self.shape) > MAX_RASTER_CELLS:
             raise ValueError(f"shape must be [rows, columns], at most {MAX_RASTER_CELLS} values, "
                              f"got {_short(self.shape)}")

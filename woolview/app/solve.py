@@ -5,8 +5,9 @@ current deformation of a session and answers :class:`SolveRequest` s, which the
 app's solve worker sends it one at a time. Each solve is the library's own
 :func:`woolview.fitting.fit_and_map` warm-started from the current deformation
 (with the pipeline's second, stretching fit near the tear, and its spline where the
-fit is unsure, placed with the run's photometric disagreement, left out of previews): moving a handle's after end re-solves the factorised ARAP system,
-any other edit rebuilds it on the same mesh (``ARAPDeformation.refit``); other
+fit is unsure, placed with the run's photometric disagreement, both left out of
+previews): moving a handle's after end re-solves the factorised ARAP system, any
+other edit rebuilds it on the same mesh (``ARAPDeformation.refit``); other
 models are fitted anew.
 
 A *preview* request (sent while a handle is being dragged) stops the solve

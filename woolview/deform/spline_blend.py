@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from .base import Deformation
-from .support import LOW_CONFIDENCE, fit_support, flow_consistency
+from .support import CELL_PX, LOW_CONFIDENCE, fit_support, flow_consistency
 
 __all__ = ["NEIGHBOURS", "NODE_PX", "REACH_PX", "THIN_PX", "SplineBlend",
            "blend_spline", "model_of"]
@@ -46,7 +46,6 @@ REACH_PX = 64.0
 twice it, 0."""
 NODE_PX = 16
 """Spacing of the nodes the correction is evaluated on, px."""
-_SUPPORT_STEP = 4
 
 
 class SplineBlend(Deformation):
@@ -165,10 +164,10 @@ def blend_spline(model: Deformation, before_xy: np.ndarray, after_xy: np.ndarray
     ny, nx = -(-h // node_px) + 1, -(-w // node_px) + 1
     correction = np.zeros((2, ny, nx), np.float32)
     residuals = np.linalg.norm(model.transform(p) - q, axis=1) if len(p) else np.zeros(0)
-    support = fit_support((h, w), p, residuals, step=_SUPPORT_STEP)
+    support = fit_support((h, w), p, residuals, step=CELL_PX)
     confidence = support.confidence
     if disagreement is not None:
-        confidence = confidence * flow_consistency(disagreement, (h, w), step=_SUPPORT_STEP,
+        confidence = confidence * flow_consistency(disagreement, (h, w), step=CELL_PX,
                                                    removed=removed)
     weight = (np.clip(1.0 - confidence / low, 0.0, 1.0)
               * np.clip(2.0 - support.distance / reach_px, 0.0, 1.0))

@@ -24,10 +24,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["FLOW_EDGE_PX", "FLOW_PX", "LOW_CONFIDENCE", "RESIDUAL_PX", "RESIDUAL_RADIUS_PX", "SUPPORT_PX",
-           "FitSupport", "disagreement_cells", "fit_support", "flow_consistency", "smooth_mean",
-           "upsample_cells"]
+__all__ = ["CELL_PX", "FLOW_EDGE_PX", "FLOW_PX", "LOW_CONFIDENCE", "RESIDUAL_PX",
+           "RESIDUAL_RADIUS_PX", "SUPPORT_PX", "FitSupport", "disagreement_cells", "fit_support",
+           "flow_consistency", "smooth_mean", "upsample_cells"]
 
+CELL_PX = 4
+"""Cell size the terms are computed on by default, px: the spline blend, the registration
+confidence and a project's saved flow disagreement all use it, so that the saved cells
+give the fit's own values."""
 SUPPORT_PX = 40.0
 """Distance to the nearest correspondence at which the support falls to 1/e."""
 RESIDUAL_PX = 4.0
@@ -75,7 +79,7 @@ def smooth_mean(values: np.ndarray, weights: np.ndarray, sigma: float
 
 
 def fit_support(shape: tuple[int, int], before_xy: np.ndarray, residuals: np.ndarray, *,
-                step: int = 4) -> FitSupport:
+                step: int = CELL_PX) -> FitSupport:
     """Support and agreement of a fit (see the module docstring).
 
     Parameters
@@ -130,7 +134,7 @@ def upsample_cells(values: np.ndarray, step: int, shape: tuple[int, int]) -> np.
 
 
 def disagreement_cells(disagreement: np.ndarray, shape: tuple[int, int], *,
-                       step: int = 4) -> np.ndarray:
+                       step: int = CELL_PX) -> np.ndarray:
     """The flow's disagreement on cells of ``step`` px, as :func:`flow_consistency`
     reads it: the mean of each cell's measured pixels, NaN where under half were.
 
@@ -163,7 +167,7 @@ def disagreement_cells(disagreement: np.ndarray, shape: tuple[int, int], *,
     return np.where(m > 0.5, d / np.maximum(m, 1e-6), np.nan).astype(np.float32)
 
 
-def flow_consistency(disagreement: np.ndarray, shape: tuple[int, int], *, step: int = 4,
+def flow_consistency(disagreement: np.ndarray, shape: tuple[int, int], *, step: int = CELL_PX,
                      removed: np.ndarray | None = None) -> np.ndarray:
     """Photometric consistency on cells of ``step`` px: ``exp(-(e / FLOW_PX)^2)`` of the
     local mean forward-backward flow disagreement ``e`` (a Gaussian of

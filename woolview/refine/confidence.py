@@ -49,6 +49,7 @@ import numpy as np
 from ..core.types import Matches
 from ..deform.spline_blend import model_of
 from ..deform.support import (
+    CELL_PX,
     FLOW_EDGE_PX,
     FLOW_PX,
     LOW_CONFIDENCE,
@@ -64,15 +65,12 @@ if TYPE_CHECKING:
     from ..fitting import RegistrationResult
     from .flow import FlowRefinement
 
-__all__ = ["FLOW_EDGE_PX", "FLOW_PX", "LINE_RADIUS_PX", "LOW_CONFIDENCE", "RESIDUAL_PX", "RESIDUAL_RADIUS_PX", "SUPPORT_PX",
-           "confidence_map", "confidence_summary", "line_confidence", "registration_confidence"]
+__all__ = ["FLOW_EDGE_PX", "FLOW_PX", "LINE_RADIUS_PX", "LOW_CONFIDENCE", "RESIDUAL_PX",
+           "RESIDUAL_RADIUS_PX", "SUPPORT_PX", "confidence_map", "confidence_summary", "line_confidence", "registration_confidence"]
 
 LINE_RADIUS_PX = 16.0
 """A skirting-line vertex takes the mean confidence of the kept wool this close to it."""
 
-_WORK = 4
-"""The terms are computed every ``_WORK``-th pixel and interpolated (they vary over
-tens of pixels)."""
 
 
 def confidence_map(
@@ -115,7 +113,7 @@ def confidence_map(
     """
     before_mask = np.asarray(before_mask, bool)
     h, w = before_mask.shape
-    k = _WORK
+    k = CELL_PX
     wts = correspondences.weight if weights is None else np.asarray(weights, np.float64)
     use = wts > 0
     pts = correspondences.before_xy[use]
