@@ -66,7 +66,8 @@ if TYPE_CHECKING:
     from .flow import FlowRefinement
 
 __all__ = ["FLOW_EDGE_PX", "FLOW_PX", "LINE_RADIUS_PX", "LOW_CONFIDENCE", "RESIDUAL_PX",
-           "RESIDUAL_RADIUS_PX", "SUPPORT_PX", "confidence_map", "confidence_summary", "line_confidence", "registration_confidence"]
+           "RESIDUAL_RADIUS_PX", "SUPPORT_PX", "confidence_map", "confidence_summary",
+           "line_confidence", "registration_confidence"]
 
 LINE_RADIUS_PX = 16.0
 """A skirting-line vertex takes the mean confidence of the kept wool this close to it."""
