@@ -2,8 +2,17 @@
 
 from __future__ import annotations
 
+import os
+
 import cv2
 import numpy as np
+
+
+def sim_device() -> str:
+    """Warp device the simulator tests run on: ``WOOLVIEW_TEST_DEVICE`` (``cpu`` unless
+    set; ``cuda`` or ``cuda:N`` on a machine with an NVIDIA GPU). A device that is not
+    there fails the tests that ask for it, with Warp's reason."""
+    return os.environ.get("WOOLVIEW_TEST_DEVICE", "cpu")
 
 
 def blob_texture(h: int = 400, w: int = 600, seed: int = 0) -> np.ndarray:

@@ -1,16 +1,22 @@
-"""The AnisoMPM solver on Warp's CPU backend: settling, fracture along fibres,
-damage bounds, determinism and blow-up detection, on small lattices."""
+"""The AnisoMPM solver on Warp's CPU backend (or the device ``WOOLVIEW_TEST_DEVICE``
+names): settling, fracture along fibres, damage bounds, determinism and blow-up
+detection, on small lattices."""
 
 import math
+from functools import partial
 
 import numpy as np
 import pytest
+from helpers import sim_device
 
 pytest.importorskip("warp")
 
 from woolview.core.errors import ConfigError  # noqa: E402
 from woolview.physics.material import MaterialParams  # noqa: E402
-from woolview.physics.mpm import Ground, Grippers, MPMSolver, SimulationError, stable_dt  # noqa: E402
+from woolview.physics.mpm import Ground, Grippers, SimulationError, stable_dt  # noqa: E402
+from woolview.physics.mpm import MPMSolver as _MPMSolver  # noqa: E402
+
+MPMSolver = partial(_MPMSolver, device=sim_device())
 
 SPACING = 0.004  # m between particles; the grid is twice that
 DX = 2 * SPACING

@@ -8,7 +8,7 @@ import threading
 
 import numpy as np
 import pytest
-from helpers import striped_fleece_pair
+from helpers import sim_device, striped_fleece_pair
 
 pytest.importorskip("warp")
 
@@ -29,7 +29,8 @@ from woolview.physics.render import particle_mask  # noqa: E402
 MM_PER_PX = 2.0
 PULL = {"grippers": [{"position": [320, 120], "radius": 14, "direction": [1, 0],
                       "speed": 0.3, "duration": 0.3}]}
-SMALL = {"particles": 1500, "frames": 3, "mm_per_px": MM_PER_PX, "clusters": 30}
+SMALL = {"particles": 1500, "frames": 3, "mm_per_px": MM_PER_PX, "clusters": 30,
+         "device": sim_device()}
 FAST = {"solver": {"hold_time": 0.05}}
 
 
@@ -168,7 +169,7 @@ def test_errors_of_a_perfect_simulation_are_zero():
     before, _, inside, _ = synthetic_pair()
     body = build_body(before, inside, particles=800, mm_per_px=MM_PER_PX, n_clusters=10)
     pull = parse_pull({**PULL["grippers"][0], "speed": 0.05, "duration": 0.05})
-    res = simulate(body, pull, frames=1, track_px=body.rest_px[:50])
+    res = simulate(body, pull, frames=1, track_px=body.rest_px[:50], device=sim_device())
     final = res.positions_px(-1)
     spacing = body.spacing / body.m_per_px
     errors = simulation_errors(res, after_mask=particle_mask(final, inside.shape, radius_px=spacing),
@@ -222,7 +223,7 @@ def test_cli_simulate(pair_files, tmp_path):
     params.write_text(json.dumps(FAST))
     result = CliRunner().invoke(app, [
         "simulate", str(folder / "before.png"), str(folder / "after.png"), "-o", str(tmp_path / "cli"),
-        "--particles", "1500", "--device", "cpu", "--params", str(params),
+        "--particles", "1500", "--device", sim_device(), "--params", str(params),
         "--pull", str(folder / "pull.json"), "--frames", "2"])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "cli" / "report.json").exists()
@@ -244,7 +245,7 @@ def test_frames_stream_as_the_run_goes(pair_files):
                       n_clusters=SMALL["clusters"], mm_per_px=MM_PER_PX, seed=0)
     seen = []
     res = simulate(body, load_pull(folder / "pull.json"), material=params.material,
-                   solver=params.solver, frames=3,
+                   solver=params.solver, frames=3, device=sim_device(),
                    on_frame=lambda k, t, p, d: seen.append((k, t, p, d)))
     assert [k for k, *_ in seen] == [0, 1, 2, 3]
     for k, t, p, d in seen:
@@ -268,7 +269,8 @@ def test_a_cancelled_write_leaves_the_folder_marked_incomplete(pair_files, tmp_p
     body = build_body(pair.before, inside, particles=SMALL["particles"],
                       n_clusters=SMALL["clusters"], mm_per_px=MM_PER_PX, seed=0)
     pull = load_pull(folder / "pull.json")
-    res = simulate(body, pull, material=params.material, solver=params.solver, frames=3)
+    res = simulate(body, pull, material=params.material, solver=params.solver, frames=3,
+                   device=sim_device())
     out = tmp_path / "sim"
     done = write_simulation(out, res, body, pull, params, pair, inside, inside)
     assert (out / "report.json").exists() and not (out / INCOMPLETE).exists()
