@@ -219,3 +219,27 @@ def test_pipeline_imports_only_the_first_stages_and_names_the_fit_stages():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "[]"
+
+
+def test_a_sparse_registration_never_loads_numba():
+    """The ARAP filter is plain Python and NumPy: a ``sparse`` registration (and the
+    command's helper thread, :func:`woolview.pipeline.preload`) leaves numba unloaded,
+    which costs a fresh process about 0.45 s of a core; ``dense`` preloads its loops."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from woolview.core.config import preset\n"
+        "from woolview.pipeline import preload, register\n"
+        "from woolview.synthetic import make_sample_pair\n"
+        "pair = make_sample_pair(0)\n"
+        "preload(preset('sparse'))\n"
+        "register(pair.image_pair(), preset('sparse'))\n"
+        "print('numba' in sys.modules)\n"
+        "preload(preset('dense'))\n"
+        "print('numba' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["False", "True"]

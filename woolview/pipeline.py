@@ -8,8 +8,8 @@ correspondences is the fit any caller of :mod:`woolview.fitting` gets.
 Importing this module loads only what the first stages need (segmentation, features
 and matching: NumPy and OpenCV); the filter, the fit and the confidence are imported
 where they are first used. So a caller can start a registration while another thread
-imports those (SciPy, numba: most of a second on 2 cores), as ``woolview register``
-does (:func:`preload`).
+imports those (SciPy: about half a second on 2 cores), as ``woolview register`` does
+(:func:`preload`).
 """
 
 from __future__ import annotations
@@ -255,14 +255,16 @@ def _refine_stage(pair: ImagePair, correspondences: Matches,
 
 
 def preload(config: RegistrationConfig) -> None:
-    """Import what :func:`register` needs after matching for ``config`` (the filter and
-    its compiled loops, the fit with the skirting line's SciPy and scikit-image, the
-    confidence), to be run on a helper thread while
-    the registration segments, detects and matches. A failure here is left for the
-    registration itself to meet."""
+    """Import what :func:`register` needs after matching for ``config`` (the filter, the
+    dense stage's compiled loops, the fit with the skirting line's SciPy and
+    scikit-image, the confidence), to be run on a
+    helper thread while the registration segments, detects and matches. A failure here
+    is left for the registration itself to meet."""
     try:
         if config.deform.method != "none" and config.filter.method == "arap":
-            from .filtering.arap import load_kernels  # the first needed, the first loaded
+            from . import filtering  # noqa: F401  (the first needed, the first loaded)
+        if config.densify:
+            from .dense._kernels import load_kernels
 
             load_kernels()
         from . import fitting  # noqa: F401

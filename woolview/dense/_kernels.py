@@ -113,3 +113,16 @@ def orientation_split(mag, bins, n_orient):
             out[y, x, b0] += m * (np.float32(1.0) - frac)
             out[y, x, b1] += m * frac
     return out
+
+
+def load_kernels() -> None:
+    """Load both compiled loops now (from numba's on-disk cache; compiled and cached on
+    a first run), for the argument types the dense stage passes them. A fresh process
+    pays about 0.45 s of a core for numba at its first call, which a caller with other
+    work under way can spend on another thread beforehand."""
+    plane = np.zeros((4, 4), np.float32)
+    orientation_split(plane, plane, 8)
+    window_distances(np.zeros((4, 4, 8), np.float32), np.zeros((16, 2), np.int64),
+                     np.zeros(16, np.float32), np.zeros((1, 128), np.float32),
+                     np.zeros((1, 2), np.int64), np.zeros((1, 2), np.int64),
+                     np.zeros((4, 4), np.bool_))

@@ -9,16 +9,17 @@ updated, and this repeats until every residual is below ``tau``.
 Pruning one node only changes the neighbourhoods of the nodes that had it as a
 neighbour, so each step touches about ``k`` nodes: they take their next-nearest alive
 point from a candidate list queried once from a k-d tree, and their residuals are
-recomputed. The largest residual is kept in a tournament tree. The loop runs in numba,
-in chunks of steps so that progress and cancellation are honoured in between.
+recomputed. The largest residual is kept in a heap. The loop runs in chunks of steps so
+that progress and cancellation are honoured in between.
 """
 
 from __future__ import annotations
 
+import heapq
+import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from scipy.spatial import cKDTree
 
 from ..core.errors import ConfigError, TooFewMatchesError
@@ -151,221 +152,176 @@ def _edges(
     return a, b, valid
 
 
-# --------------------------------------------------------------------------- numba kernels
+# --------------------------------------------------------------------------- the pruning loop
 #
-# Hot loops are written out by hand: in numba every call of a helper that takes arrays
-# pays for reference counting, which here would cost more than the work itself.
+# Plain Python over lists: a pruning step touches about k nodes, so a step costs some
+# 100 microseconds, and the filter's few dozen to thousand steps take milliseconds to a
+# tenth of a second. A compiled loop would take less, but loading one costs a fresh
+# process more (numba: about 0.45 s of a core) than all the steps of a registration.
 
 
-@njit(cache=True)
-def _node_residual(i, f1, f2, nbr):
-    xi, yi = f1[i, 0], f1[i, 1]
-    ui, vi = f2[i, 0], f2[i, 1]
-    dot = 0.0
-    cross = 0.0
-    for s in range(nbr.shape[1]):
-        j = nbr[i, s]
-        if j < 0:
-            continue
-        ax, ay = xi - f1[j, 0], yi - f1[j, 1]
-        bx, by = ui - f2[j, 0], vi - f2[j, 1]
-        dot += ax * bx + ay * by
-        cross += bx * ay - by * ax
+def _residuals(f1: np.ndarray, f2: np.ndarray, nbr: np.ndarray) -> np.ndarray:
+    """Eq. 3.2 of every node, with the operations of :meth:`_Graph.residual` in the same
+    order (so the same bits): the rotation from the summed dot and cross products of the
+    edges, the errors summed over the neighbour slots in turn."""
+    n, k = nbr.shape
+    ok = nbr >= 0
+    j = np.where(ok, nbr, 0)
+    ax = f1[:, :1] - f1[j, 0]
+    ay = f1[:, 1:] - f1[j, 1]
+    bx = f2[:, :1] - f2[j, 0]
+    by = f2[:, 1:] - f2[j, 1]
+    dot = np.zeros(n)
+    cross = np.zeros(n)
+    for s in range(k):
+        o = ok[:, s]
+        dot[o] += ax[o, s] * bx[o, s] + ay[o, s] * by[o, s]
+        cross[o] += bx[o, s] * ay[o, s] - by[o, s] * ax[o, s]
     r = np.sqrt(dot * dot + cross * cross)
-    if r > 0.0:
-        c, sn = dot / r, cross / r
-    else:
-        c, sn = 1.0, 0.0
-    res = 0.0
-    for s in range(nbr.shape[1]):
-        j = nbr[i, s]
-        if j < 0:
-            continue
-        ax, ay = xi - f1[j, 0], yi - f1[j, 1]
-        bx, by = ui - f2[j, 0], vi - f2[j, 1]
-        ex = ax - (c * bx - sn * by)
-        ey = ay - (sn * bx + c * by)
-        res += (ex * ex + ey * ey) / (ax * ax + ay * ay)
+    pos = r > 0.0
+    c = np.where(pos, dot / np.where(pos, r, 1.0), 1.0)
+    sn = np.where(pos, cross / np.where(pos, r, 1.0), 0.0)
+    res = np.zeros(n)
+    for s in range(k):
+        o = ok[:, s]
+        ex = ax[o, s] - (c[o] * bx[o, s] - sn[o] * by[o, s])
+        ey = ay[o, s] - (sn[o] * bx[o, s] + c[o] * by[o, s])
+        res[o] += (ex * ex + ey * ey) / (ax[o, s] * ax[o, s] + ay[o, s] * ay[o, s])
     return res
 
 
-@njit(cache=True)
-def _refill_and_scan(i, f1, alive, nbr, cand, ncand, ptr):
-    """Slow path once the candidates of ``i`` are used up: brute-force new ones.
+class _Graph:
+    """The kNN graph on the alive before points, its residuals and the pruning state.
 
-    Finds the nearest alive points of ``i`` that are not already its neighbours
-    (all closer alive points are), stores them as its candidate list and returns the
-    first, or -1 when there is none.
+    ``cand[i]`` lists node ``i``'s nearest other points (from a k-d tree, nearest
+    first), ``ptr[i]`` how many of them it has taken; ``users[j]`` the nodes that took
+    ``j`` as a neighbour (dead ones included). The largest residual comes from a heap of
+    ``(-residual, node)`` whose stale entries are dropped as they surface, so ties go to
+    the lower index.
     """
-    width = cand.shape[1]
-    best_d = np.empty(width)
-    best_j = np.empty(width, dtype=cand.dtype)
-    count = 0
-    xi, yi = f1[i, 0], f1[i, 1]
-    for q in range(f1.shape[0]):
-        if not alive[q] or q == i:
-            continue
-        dx, dy = f1[q, 0] - xi, f1[q, 1] - yi
-        d = dx * dx + dy * dy
-        if d <= 0.0 or (count == width and d >= best_d[width - 1]):
-            continue
-        taken = False
-        for s in range(nbr.shape[1]):
-            if nbr[i, s] == q:
-                taken = True
-                break
-        if taken:
-            continue
-        pos = count if count < width else width - 1
-        while pos > 0 and best_d[pos - 1] > d:
-            best_d[pos] = best_d[pos - 1]
-            best_j[pos] = best_j[pos - 1]
-            pos -= 1
-        best_d[pos] = d
-        best_j[pos] = q
-        if count < width:
-            count += 1
-    for s in range(count):
-        cand[i, s] = best_j[s]
-    ncand[i] = count
-    if count == 0:
-        ptr[i] = 0
-        return -1
-    ptr[i] = 1
-    return best_j[0]
 
+    def __init__(self, f1: np.ndarray, f2: np.ndarray, cand: np.ndarray,
+                 ncand: np.ndarray, k: int) -> None:
+        n = len(f1)
+        self.f1 = f1
+        self.k = k
+        self.width = cand.shape[1]
+        self.x1, self.y1 = f1[:, 0].tolist(), f1[:, 1].tolist()
+        self.x2, self.y2 = f2[:, 0].tolist(), f2[:, 1].tolist()
+        self.alive = np.ones(n, dtype=bool)
+        self.n_alive = n
+        self.cand = cand.tolist()
+        self.ncand = ncand.tolist()
+        first = np.minimum(ncand, k)
+        nbr = np.where(np.arange(k) < first[:, None], cand[:, :k], -1)
+        self.ptr = first.tolist()
+        self.nbr = nbr.tolist()
+        for i in np.flatnonzero(first < k).tolist():
+            row = self.nbr[i]
+            for s in range(first[i], k):
+                row[s] = self.next_neighbour(i)
+        nbr = np.array(self.nbr, dtype=np.int64).reshape(n, k)
+        users: list[list[int]] = [[] for _ in range(n)]
+        for i, row in enumerate(self.nbr):
+            for j in row:
+                if j >= 0:
+                    users[j].append(i)
+        self.users = users
+        res = _residuals(f1, f2, nbr)
+        self.res = res.tolist()
+        self.heap = list(zip((-res).tolist(), range(n)))
+        heapq.heapify(self.heap)
 
-@njit(cache=True)
-def _grow(a):
-    grown = np.empty(2 * a.shape[0], dtype=a.dtype)
-    grown[: a.shape[0]] = a
-    return grown
-
-
-@njit(cache=True)
-def _next_neighbour(i, f1, alive, nbr, cand, ncand, ptr):
-    """Node ``i``'s next alive candidate, refilling its list when it runs out."""
-    while ptr[i] < ncand[i]:
-        q = cand[i, ptr[i]]
-        ptr[i] += 1
-        if alive[q]:
-            return q
-    return _refill_and_scan(i, f1, alive, nbr, cand, ncand, ptr)
-
-
-@njit(cache=True)
-def _init_graph(f1, f2, cand, ncand, k):
-    n = f1.shape[0]
-    alive = np.ones(n, dtype=np.bool_)
-    ptr = np.zeros(n, dtype=np.int64)
-    nbr = np.full((n, k), -1, dtype=np.int64)
-    for i in range(n):
-        for s in range(k):
-            nbr[i, s] = _next_neighbour(i, f1, alive, nbr, cand, ncand, ptr)
-    # Reverse adjacency as linked lists in a pool: the entries of head[j] name the
-    # nodes that took j as a neighbour. Lists only grow; dead nodes are skipped.
-    head = np.full(n, -1, dtype=np.int64)
-    enode = np.empty(n * k + n, dtype=np.int64)
-    enext = np.empty(n * k + n, dtype=np.int64)
-    nedge = 0
-    for i in range(n):
-        for s in range(k):
-            j = nbr[i, s]
-            if j >= 0:
-                enode[nedge] = i
-                enext[nedge] = head[j]
-                head[j] = nedge
-                nedge += 1
-    # Tournament tree over the residuals; ties go to the lower index.
-    res = np.empty(n)
-    leaves = 1
-    while leaves < n:
-        leaves *= 2
-    tv = np.full(2 * leaves, -np.inf)
-    ti = np.zeros(2 * leaves, dtype=np.int64)
-    for i in range(n):
-        res[i] = _node_residual(i, f1, f2, nbr)
-        tv[leaves + i] = res[i]
-    for p in range(leaves):
-        ti[leaves + p] = p
-    for p in range(leaves - 1, 0, -1):
-        if tv[2 * p] >= tv[2 * p + 1]:
-            tv[p] = tv[2 * p]
-            ti[p] = ti[2 * p]
-        else:
-            tv[p] = tv[2 * p + 1]
-            ti[p] = ti[2 * p + 1]
-    return alive, ptr, nbr, head, enode, enext, nedge, res, tv, ti, leaves
-
-
-@njit(cache=True)
-def _prune(
-    f1, f2, cand, ncand, ptr, nbr, alive, res, tv, ti, leaves,
-    head, enode, enext, nedge, order, n_pruned, n_alive, tau, k, max_steps,
-):  # fmt: skip
-    """Run up to ``max_steps`` pruning steps; return the status and the new counters."""
-    status = _RUNNING
-    steps = 0
-    while True:
-        if n_alive < k + 1:
-            status = _TOO_FEW
-            break
-        if tv[1] < tau:
-            status = _CONVERGED
-            break
-        if steps == max_steps:
-            break
-        j = ti[1]
-        alive[j] = False
-        n_alive -= 1
-        order[n_pruned] = j
-        n_pruned += 1
-        steps += 1
-        p = leaves + j
-        tv[p] = -np.inf
-        p >>= 1
-        while p >= 1:
-            if tv[2 * p] >= tv[2 * p + 1]:
-                tv[p] = tv[2 * p]
-                ti[p] = ti[2 * p]
-            else:
-                tv[p] = tv[2 * p + 1]
-                ti[p] = ti[2 * p + 1]
-            p >>= 1
-        e = head[j]
-        while e >= 0:
-            i = enode[e]
-            e = enext[e]
-            if not alive[i]:
+    def residual(self, i: int) -> float:
+        """Eq. 3.2 of node ``i`` on its current neighbours."""
+        x1, y1, x2, y2 = self.x1, self.y1, self.x2, self.y2
+        xi, yi, ui, vi = x1[i], y1[i], x2[i], y2[i]
+        edges = []
+        dot = 0.0
+        cross = 0.0
+        for j in self.nbr[i]:
+            if j < 0:
                 continue
-            slot = 0
-            while nbr[i, slot] != j:
-                slot += 1
-            nbr[i, slot] = -1
-            new = _next_neighbour(i, f1, alive, nbr, cand, ncand, ptr)
-            nbr[i, slot] = new
-            if new >= 0:
-                if nedge == enode.shape[0]:
-                    enode = _grow(enode)
-                    enext = _grow(enext)
-                enode[nedge] = i
-                enext[nedge] = head[new]
-                head[new] = nedge
-                nedge += 1
-            r = _node_residual(i, f1, f2, nbr)
-            res[i] = r
-            p = leaves + i
-            tv[p] = r
-            p >>= 1
-            while p >= 1:
-                if tv[2 * p] >= tv[2 * p + 1]:
-                    tv[p] = tv[2 * p]
-                    ti[p] = ti[2 * p]
-                else:
-                    tv[p] = tv[2 * p + 1]
-                    ti[p] = ti[2 * p + 1]
-                p >>= 1
-    return status, n_pruned, n_alive, enode, enext, nedge
+            ax, ay = xi - x1[j], yi - y1[j]
+            bx, by = ui - x2[j], vi - y2[j]
+            dot += ax * bx + ay * by
+            cross += bx * ay - by * ax
+            edges.append((ax, ay, bx, by))
+        r = math.sqrt(dot * dot + cross * cross)
+        if r > 0.0:
+            c, sn = dot / r, cross / r
+        else:
+            c, sn = 1.0, 0.0
+        res = 0.0
+        for ax, ay, bx, by in edges:
+            ex = ax - (c * bx - sn * by)
+            ey = ay - (sn * bx + c * by)
+            res += (ex * ex + ey * ey) / (ax * ax + ay * ay)
+        return res
+
+    def next_neighbour(self, i: int) -> int:
+        """Node ``i``'s next alive candidate, or, once its list is used up, the nearest
+        alive points that are not already its neighbours (all nearer alive points are)
+        as a new list; -1 when there is none."""
+        alive, row = self.alive, self.cand[i]
+        p, m = self.ptr[i], self.ncand[i]
+        while p < m:
+            q = row[p]
+            p += 1
+            if alive[q]:
+                self.ptr[i] = p
+                return q
+        d = ((self.f1 - self.f1[i]) ** 2).sum(axis=1)
+        free = alive & (d > 0.0)
+        free[i] = False
+        taken = [j for j in self.nbr[i] if j >= 0]
+        free[taken] = False
+        idx = np.flatnonzero(free)
+        idx = idx[np.argsort(d[idx], kind="stable")[: self.width]].tolist()
+        self.cand[i] = idx + [-1] * (self.width - len(idx))
+        self.ncand[i] = len(idx)
+        self.ptr[i] = 1 if idx else 0
+        return idx[0] if idx else -1
+
+    def largest(self) -> tuple[float, int]:
+        """The largest residual of an alive node and that node (the lowest on ties)."""
+        heap, alive, res = self.heap, self.alive, self.res
+        while heap:
+            neg, i = heap[0]
+            if alive[i] and -neg == res[i]:
+                return -neg, i
+            heapq.heappop(heap)
+        return -math.inf, -1
+
+    def prune(self, tau: float, order: list[int], max_steps: int) -> int:
+        """Up to ``max_steps`` pruning steps; the pruned nodes are appended to ``order``."""
+        alive, nbr, res, users, k = self.alive, self.nbr, self.res, self.users, self.k
+        for _ in range(max_steps):
+            if self.n_alive < k + 1:
+                return _TOO_FEW
+            worst, j = self.largest()
+            if worst < tau:
+                return _CONVERGED
+            heapq.heappop(self.heap)
+            alive[j] = False
+            self.n_alive -= 1
+            order.append(j)
+            for i in users[j]:
+                if not alive[i]:
+                    continue
+                row = nbr[i]
+                slot = row.index(j)
+                row[slot] = -1
+                new = self.next_neighbour(i)
+                row[slot] = new
+                if new >= 0:
+                    users[new].append(i)
+                r = self.residual(i)
+                res[i] = r
+                heapq.heappush(self.heap, (-r, i))
+        if self.n_alive < k + 1:
+            return _TOO_FEW
+        return _CONVERGED if self.largest()[0] < tau else _RUNNING
 
 
 # --------------------------------------------------------------------------- public API
@@ -457,32 +413,27 @@ def arap_filter(
                 f"the ARAP filter with k={k} needs at least {k + 1} distinct before "
                 f"positions, got {n_distinct}"
             )
-    alive, ptr, nbr, head, enode, enext, nedge, res, tv, ti, leaves = _init_graph(
-        f1, f2, cand, ncand, k
-    )
-    order = np.empty(n, dtype=np.int64)
-    n_pruned, n_alive = 0, n
+    graph = _Graph(f1, f2, cand, ncand, k)
+    order: list[int] = []
     done = 0.0
     while True:
         check_cancel(cancel)
-        status, n_pruned, n_alive, enode, enext, nedge = _prune(
-            f1, f2, cand, ncand, ptr, nbr, alive, res, tv, ti, leaves,
-            head, enode, enext, nedge, order, n_pruned, n_alive, tau, k, _CHUNK_STEPS,
-        )  # fmt: skip
+        status = graph.prune(tau, order, _CHUNK_STEPS)
         if status != _RUNNING:
             break
         # The number of nodes still over tau stands in for the steps left.
-        above = int(np.count_nonzero(res[alive] >= tau))
-        done = max(done, n_pruned / (n_pruned + above))
+        res = np.asarray(graph.res)
+        above = int(np.count_nonzero(res[graph.alive] >= tau))
+        done = max(done, len(order) / (len(order) + above))
         report(progress, _STAGE, done)
     report(progress, _STAGE, 1.0)
     return ArapFilterResult(
-        inliers=alive.copy(),
-        residuals=res,
-        prune_order=order[:n_pruned].astype(np.intp),
-        iterations=int(n_pruned),
+        inliers=graph.alive.copy(),
+        residuals=np.asarray(graph.res, dtype=np.float64),
+        prune_order=np.asarray(order, dtype=np.intp),
+        iterations=len(order),
         converged=status == _CONVERGED,
-        neighbours=nbr.astype(np.intp),
+        neighbours=np.asarray(graph.nbr, dtype=np.intp).reshape(n, k),
         tau=tau,
     )
 
@@ -508,15 +459,3 @@ def _candidates(f1: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray, boo
     ncand = valid.sum(axis=1).astype(np.int64)
     cand = np.where(np.arange(q) < ncand[:, None], cand, -1)
     return np.ascontiguousarray(cand), ncand, False
-
-
-def load_kernels() -> None:
-    """Load the compiled pruning loops now (from numba's on-disk cache; compiled and
-    cached on a first run): a fresh process pays about 0.2 s for it at its first
-    filter, which a caller with other work under way can spend on another thread
-    beforehand. Filters a small made-up set of matches with one outlier."""
-    grid = np.stack(np.meshgrid(np.arange(6.0), np.arange(6.0)), axis=-1).reshape(-1, 2)
-    before = grid * 10.0
-    after = before.copy()
-    after[14] += (25.0, -15.0)
-    arap_filter(before, after)
