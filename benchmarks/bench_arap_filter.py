@@ -8,7 +8,7 @@ Synthetic matches: before points uniform in a fleece-like ellipse of a 2464 x 10
 frame; the after points follow a smooth non-rigid warp (sinusoidal bend of 80 px,
 a band stretched 30% in x, a bump stretched 30% radially, a 4 degree rotation)
 plus 1 px Gaussian noise; 50% of the matches are replaced by uniform random after
-points. Times are the median of 5 runs after one warm-up call (JIT compile).
+points. Times are the median of 5 runs after one warm-up call.
 
 Baseline, measured in the same run: the naive full recompute (numpy; every step
 builds a fresh k-d tree on the alive points and recomputes every residual). It runs
@@ -112,7 +112,7 @@ def speed_table() -> None:
     f1, f2, _ = synthetic_matches(500, 0.5)
     t0 = time.perf_counter()
     arap_filter(f1, f2)
-    print(f"first call (JIT compile or cache load): {time.perf_counter() - t0:.2f} s\n")
+    print(f"first call: {time.perf_counter() - t0:.2f} s\n")
     header = (
         f"{'N':>6} {'pruned':>7} {'fast s':>8} {'precision':>9} {'recall':>7} "
         f"{'naive s':>9} {'naive how':>22} {'speed-up':>9}"

@@ -4,7 +4,8 @@
 
 Each pair is timed from loading the two PNGs to the skirting line, for every
 preset in the same run (``rigid`` is the baseline). A warm-up registration
-first compiles the numba kernels so the figures are steady-state.
+first loads what a first call loads (the dense stage's numba loops, OpenCV's and
+SciPy's first-use set-up), so the figures are steady-state.
 """
 
 from __future__ import annotations
