@@ -240,6 +240,25 @@ def test_rigid_motion_with_outliers():
     assert clean.residuals.max() < 1e-20
 
 
+def test_equal_residuals_prune_the_lower_index_first():
+    # Two outliers mirrored about the grid's centre line have residuals equal to the
+    # bit; Algorithm 1 takes the first of them, as the reference's argmax does.
+    xs, ys = np.meshgrid(np.arange(10) * 10.0, np.arange(8) * 10.0)
+    f1 = np.column_stack([xs.ravel(), ys.ravel()])
+    f2 = f1.copy()
+    left, right = 3 * 10 + 2, 3 * 10 + 7  # (20, 30) and (70, 30): mirrored about x = 45
+    f2[left] += (15.0, 0.0)
+    f2[right] -= (15.0, 0.0)
+    initial = rigidity_residuals(f1, f2, arap_module._candidates(f1, 8)[0][:, :8])
+    assert initial[left] == initial[right] == initial.max()
+    alive, res, order, converged = reference_arap_filter(f1, f2, 8, 0.5)
+    result = arap_filter(f1, f2, k=8, tau=0.5)
+    np.testing.assert_array_equal(result.prune_order, order)
+    assert list(result.prune_order[:2]) == [left, right]
+    np.testing.assert_array_equal(result.inliers, alive)
+    assert result.converged and converged
+
+
 def test_scale_invariance():
     f1, f2, _ = synthetic_matches(1000, 0.4, seed=10)
     a = arap_filter(f1, f2)
