@@ -233,6 +233,9 @@ def register(
     """Register AFTER onto BEFORE and write the skirting line, maps and pictures to OUT."""
     from concurrent.futures import ThreadPoolExecutor
 
+    from .core.threads import limit_blas_threads
+
+    limit_blas_threads()
     _keep_freed_memory()
 
     from .io.images import load_pair
@@ -279,6 +282,9 @@ def demo(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
 ) -> None:
     """Run the main job on the bundled sample pair and compare it with its ground truth."""
+    from .core.threads import limit_blas_threads
+
+    limit_blas_threads()
     _keep_freed_memory()
     from .core.atomic import atomic_write_json
     from .demo import evaluate_on_sample, load_bundled_sample

@@ -9,11 +9,12 @@ removed wool, skirting line, exports) and runs long work in background workers.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
-__all__ = ["main"]
+from ..core.threads import limit_blas_threads
+
+__all__ = ["limit_blas_threads", "main"]
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -27,15 +28,6 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default=None, help="run settings preset (sparse, rigid)")
     p.add_argument("--sample", action="store_true", help="open the bundled sample pair")
     return p
-
-
-def limit_blas_threads() -> None:
-    """One BLAS thread: the app's linear algebra is small, and idle OpenBLAS threads
-    spinning beside the solve worker and the UI thread slow both down (about 2x
-    on two cores). Only effective before numpy is first imported."""
-    if "numpy" not in sys.modules:
-        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ.setdefault(var, "1")
 
 
 def main(argv: list[str] | None = None) -> int:
