@@ -201,9 +201,10 @@ def test_residuals_are_eq_3_2_on_the_final_graph():
     nb = result.neighbours
     kept = result.inliers
     assert np.all(kept[nb[kept]]), "kept nodes must only have kept neighbours"
-    np.testing.assert_allclose(
-        result.residuals, rigidity_residuals(f1, f2, nb), rtol=1e-9, atol=1e-12
-    )
+    # the pruning loop's residuals and the vectorised ones are the same arithmetic
+    np.testing.assert_array_equal(result.residuals, rigidity_residuals(f1, f2, nb))
+    np.testing.assert_allclose(result.residuals, reference_residuals(f1, f2, nb),
+                               rtol=1e-9, atol=1e-12)
     assert result.residuals[kept].max() < result.tau
     assert len(set(result.prune_order.tolist())) == result.iterations == (~kept).sum()
 

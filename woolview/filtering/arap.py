@@ -118,7 +118,8 @@ def rigidity_residuals(
     """Local rigidity residual of every node (thesis eq. 3.2), vectorised.
 
     ``rig(i) = sum_j ||(f1_i - f1_j) - R_i (f2_i - f2_j)||^2 / ||f1_i - f1_j||^2`` with
-    ``R_i`` from :func:`local_rotations`.
+    ``R_i`` from :func:`local_rotations`: the residuals :func:`arap_filter` computes, to
+    the bit.
 
     Parameters
     ----------
@@ -131,12 +132,11 @@ def rigidity_residuals(
     -------
     residuals : (N,) float64
     """
-    a, b, valid = _edges(before_xy, after_xy, neighbours)
-    rot = _rotations(a, b, valid)
-    rb = np.einsum("nij,nmj->nmi", rot, b)
-    err = ((a - rb) ** 2).sum(axis=-1)
-    length2 = (a**2).sum(axis=-1)
-    return np.where(valid, err / np.where(valid, length2, 1.0), 0.0).sum(axis=1)
+    f1 = np.asarray(before_xy, dtype=np.float64)
+    f2 = np.asarray(after_xy, dtype=np.float64)
+    nb = np.asarray(neighbours, dtype=np.intp).reshape(len(f1), -1)
+    _, _, valid = _edges(f1, f2, nb)
+    return _residuals(f1, f2, np.where(valid, nb, -1))
 
 
 def _edges(
