@@ -15,10 +15,11 @@ def limit_blas_threads() -> bool:
 
     woolview's matrix products are small (the descriptor search, the classifier, the
     fit), and idle OpenBLAS threads spin beside the threads that do the work (OpenCV's,
-    the app's solve worker and UI thread), slowing them: a ``woolview register --preset
-    dense`` of a 2464 x 1028 pair on two cores used about 9.2 s of CPU in 6.0 s with the
-    default threads, 6.9 s in 5.7 s with one. A variable already set is left as it is.
-    Only effective before NumPy is first imported.
+    the app's solve worker and UI thread), slowing them: in the app about 2x on two
+    cores; a ``woolview register --preset dense`` of a 2464 x 1028 pair on two cores
+    used about 9 s of user CPU time with the default threads and 7 s with one, in the
+    same wall time, and two of them at once took 11.5 s instead of 8.2 s. A variable
+    already set is left as it is. Only effective before NumPy is first imported.
 
     Returns
     -------
