@@ -257,9 +257,9 @@ def _refine_stage(pair: ImagePair, correspondences: Matches,
 def preload(config: RegistrationConfig) -> None:
     """Import what :func:`register` needs after matching for ``config`` (the filter, the
     dense stage's compiled loops, the fit with the skirting line's SciPy and
-    scikit-image, the confidence), to be run on a
-    helper thread while the registration segments, detects and matches. A failure here
-    is left for the registration itself to meet."""
+    scikit-image, the confidence), to be run on a helper thread while the registration
+    segments, detects and matches. A failure here is left for the registration itself
+    to meet."""
     try:
         if config.deform.method != "none" and config.filter.method == "arap":
             from . import filtering  # noqa: F401  (the first needed, the first loaded)
