@@ -243,3 +243,26 @@ def test_a_sparse_registration_never_loads_numba():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
     assert out == ["False", "True"]
+
+
+def test_the_dense_loops_preloaded_are_the_ones_a_dense_registration_calls():
+    """``woolview.dense._kernels.load_kernels`` calls each compiled loop with the argument
+    types the dense stage passes: a registration afterwards adds no specialisation (one
+    more would be compiled, or loaded, a second time)."""
+    import subprocess
+    import sys
+
+    code = (
+        "from woolview.dense import _kernels as K\n"
+        "from woolview.core.config import preset\n"
+        "from woolview.pipeline import register\n"
+        "from woolview.synthetic import make_sample_pair\n"
+        "K.load_kernels()\n"
+        "before = (len(K.window_distances.signatures), len(K.orientation_split.signatures))\n"
+        "r = register(make_sample_pair(0).image_pair(), preset('dense'))\n"
+        "assert r.stages['dense']\n"
+        "print(*before, len(K.window_distances.signatures), len(K.orientation_split.signatures))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["1", "1", "1", "1"]
