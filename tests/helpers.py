@@ -3,9 +3,21 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def fresh_python(code: str, env: dict[str, str] | None = None) -> list[str]:
+    """What a fresh interpreter running ``code`` in the checkout prints, split into
+    words (``env``: its whole environment; default this one's). A failure raises."""
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, cwd=ROOT, check=True).stdout.split()
 
 
 def sim_device() -> str:

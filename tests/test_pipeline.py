@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from conftest import synthetic_pair
+from helpers import fresh_python
 from woolview.core.config import preset
 from woolview.core.errors import Cancelled, TooFewMatchesError
 from woolview.core.progress import CancelToken
@@ -206,9 +207,6 @@ def test_cells_near_the_tear_stretch_in_a_second_fit():
 def test_pipeline_imports_only_the_first_stages_and_names_the_fit_stages():
     """Importing the pipeline loads neither SciPy nor numba (a caller may import those on
     another thread while the first stages run); its stage list ends with the fit's."""
-    import subprocess
-    import sys
-
     from woolview.fitting import FIT_STAGES
     from woolview.pipeline import STAGES
 
@@ -216,18 +214,13 @@ def test_pipeline_imports_only_the_first_stages_and_names_the_fit_stages():
     code = ("import sys, woolview.pipeline, woolview.outputs; "
             "print(sorted(m for m in ('scipy', 'numba', 'skimage', 'woolview.fitting') "
             "if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.strip()
-    assert out == "[]"
+    assert fresh_python(code) == ["[]"]
 
 
 def test_a_sparse_registration_never_loads_numba():
     """The ARAP filter is plain Python and NumPy: a ``sparse`` registration (and the
     command's helper thread, :func:`woolview.pipeline.preload`) leaves numba unloaded,
     which costs a fresh process about 0.45 s of a core; ``dense`` preloads its loops."""
-    import subprocess
-    import sys
-
     code = (
         "import sys\n"
         "from woolview.core.config import preset\n"
@@ -240,18 +233,13 @@ def test_a_sparse_registration_never_loads_numba():
         "preload(preset('dense'))\n"
         "print('numba' in sys.modules)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.split()
-    assert out == ["False", "True"]
+    assert fresh_python(code) == ["False", "True"]
 
 
 def test_the_dense_loops_preloaded_are_the_ones_a_dense_registration_calls():
     """``woolview.dense._kernels.load_kernels`` calls each compiled loop with the argument
     types the dense stage passes: a registration afterwards adds no specialisation (one
     more would be compiled, or loaded, a second time)."""
-    import subprocess
-    import sys
-
     code = (
         "from woolview.dense import _kernels as K\n"
         "from woolview.core.config import preset\n"
@@ -263,6 +251,4 @@ def test_the_dense_loops_preloaded_are_the_ones_a_dense_registration_calls():
         "assert r.stages['dense']\n"
         "print(*before, len(K.window_distances.signatures), len(K.orientation_split.signatures))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.split()
-    assert out == ["1", "1", "1", "1"]
+    assert fresh_python(code) == ["1", "1", "1", "1"]

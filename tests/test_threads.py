@@ -1,22 +1,17 @@
 """One BLAS thread for the commands that register (woolview.core.threads)."""
 
 import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
+from helpers import ROOT, fresh_python
 
-ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "sample_data"
 VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def _run(code: str, **env: str) -> list[str]:
     clean = {k: v for k, v in os.environ.items() if k not in VARS}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env={**clean, **env}, cwd=ROOT, check=True)
-    return out.stdout.split()
+    return fresh_python(code, env={**clean, **env})
 
 
 def test_one_thread_unless_the_environment_says_otherwise():
