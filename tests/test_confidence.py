@@ -173,6 +173,36 @@ def test_line_confidence_per_vertex():
     assert s["low"] == LOW_CONFIDENCE and 0.4 < s["skirting_line_low_fraction"] < 0.6
 
 
+def test_line_confidence_is_the_disk_mean_of_kept_wool():
+    """Each vertex: the mean of the finite, not removed confidence within the radius's
+    disk (cv2's ellipse element), written out pixel by pixel; at the photo's border
+    too, with repeated and fractional vertices and an empty polyline."""
+    import cv2
+
+    rng = np.random.default_rng(4)
+    h, w, r = 60, 90, 5
+    conf = rng.random((h, w)).astype(np.float32)
+    conf[rng.random((h, w)) < 0.3] = np.nan
+    removed = rng.random((h, w)) < 0.2
+    lines = [np.array([[0.0, 0.0], [0.4, 0.6], [89.0, 59.0], [45.2, 30.7], [45.2, 30.7]]),
+             np.empty((0, 2)), rng.random((40, 2)) * [w + 10, h + 10] - 5]
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)).astype(bool)
+    kept = np.isfinite(conf) & ~removed
+    got = line_confidence(conf, lines, removed=removed, radius=r)
+    assert [len(v) for v in got] == [5, 0, 40]
+    for line, values in zip(lines, got):
+        for (x, y), v in zip(line, values):
+            cx, cy = min(max(int(np.rint(x)), 0), w - 1), min(max(int(np.rint(y)), 0), h - 1)
+            total, n = 0.0, 0
+            for dy in range(-r, r + 1):
+                for dx in range(-r, r + 1):
+                    yy, xx = cy + dy, cx + dx
+                    if disk[dy + r, dx + r] and 0 <= yy < h and 0 <= xx < w and kept[yy, xx]:
+                        total += float(conf[yy, xx])
+                        n += 1
+            assert v == pytest.approx(total / n if n else 0.0, abs=1e-6)
+
+
 def _magenta(img):
     r, g, b = (img[..., k].astype(int) for k in range(3))
     return (r > 170) & (b > 170) & (g < 90)

@@ -202,21 +202,30 @@ def line_confidence(confidence: np.ndarray, lines: list[np.ndarray], *,
     radius : float, px
     """
     h, w = confidence.shape
+    if not lines:
+        return []
     conf = np.asarray(confidence, np.float32)
     kept = np.isfinite(conf)
     if removed is not None:
         kept &= ~np.asarray(removed, bool)
     r = max(1, int(round(radius)))
-    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)).astype(np.float32)
-    num = cv2.filter2D(np.where(kept, conf, 0.0).astype(np.float32), -1, disk,
-                       borderType=cv2.BORDER_CONSTANT)
-    den = cv2.filter2D(kept.astype(np.float32), -1, disk, borderType=cv2.BORDER_CONSTANT)
-    local = np.where(den > 0.5, num / np.maximum(den, 1e-6), 0.0)
-    out = []
-    for line in lines:
-        xy = np.clip(np.rint(np.asarray(line)).astype(np.int64), 0, [w - 1, h - 1])
-        out.append(local[xy[:, 1], xy[:, 0]].astype(np.float32))
-    return out
+    # The disk's sums are taken at the line's pixels alone (a few thousand), not over
+    # the whole photo: both planes padded by r, each disk pixel an offset into them.
+    width = w + 2 * r
+    values = np.zeros((h + 2 * r, width), np.float32)
+    values[r:r + h, r:r + w] = np.where(kept, conf, 0.0)
+    counts = np.zeros((h + 2 * r, width), np.float32)
+    counts[r:r + h, r:r + w] = kept
+    dy, dx = np.nonzero(cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    xy = [np.clip(np.rint(np.asarray(line).reshape(-1, 2)).astype(np.int64), 0, [w - 1, h - 1])
+          for line in lines]
+    at = np.concatenate(xy)
+    pixels, which = np.unique(at[:, 1] * width + at[:, 0], return_inverse=True)
+    window = pixels[:, None] + (dy * width + dx)
+    num = values.ravel()[window].sum(axis=1, dtype=np.float64)
+    den = counts.ravel()[window].sum(axis=1, dtype=np.float64)
+    local = np.where(den > 0.5, num / np.maximum(den, 1.0), 0.0).astype(np.float32)[which]
+    return np.split(local, np.cumsum([len(v) for v in xy])[:-1])
 
 
 def confidence_summary(confidence: np.ndarray, before_mask: np.ndarray, removed: np.ndarray,
