@@ -362,3 +362,62 @@ def test_neighbour_angle_only_where_the_neighbours_agree():
     np.testing.assert_allclose(centres[0], [300.0, 300.0], atol=1e-9)
     np.testing.assert_allclose(np.degrees(angle[0]), 25.0, atol=1e-9)
     assert angle[1] == 0.0 and TURN_MAX_RMS < 10.0
+
+
+# --------------------------------------------------------------------------- the search loop
+
+
+@pytest.fixture(scope="module")
+def search_case():
+    """An after descriptor field, before descriptors from another photo, window centres
+    partly off the photo and an allowed mask with holes."""
+    from woolview.dense.candidates import _valid, window_offsets
+    from woolview.dense.descriptors import describe, descriptor_field
+
+    rng = np.random.default_rng(7)
+    after = (rng.random((120, 160, 3)) * 255).astype(np.uint8)
+    field = descriptor_field(after, bin_size=4)
+    other = descriptor_field((rng.random((120, 160, 3)) * 255).astype(np.uint8), bin_size=4)
+    desc = describe(other, rng.integers(10, 110, (37, 2)).astype(np.float64))
+    centres = np.column_stack([rng.integers(-10, 170, 37), rng.integers(-10, 130, 37)])
+    window = window_offsets(12, 2)
+    allowed = rng.random((120, 160)) < 0.8
+    pos = centres[:, None, :] + window[None]
+    return field, desc.astype(np.float32), centres.astype(np.int64), window, allowed, \
+        pos, _valid(pos, allowed)
+
+
+def test_search_loop_gives_the_numpy_distances(search_case):
+    from woolview.dense.candidates import _distances, window_distances
+
+    field, desc, centres, window, allowed, pos, valid = search_case
+    got = window_distances(field, desc, centres, window, allowed)
+    want = _distances(field, desc, pos, valid)
+    assert got.shape == want.shape == (37, len(window))
+    assert np.array_equal(np.isinf(got), np.isinf(want)) and np.isfinite(got).mean() > 0.5
+    np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)], atol=2e-6)
+
+
+def test_search_loop_same_bits_on_any_number_of_threads(search_case):
+    """Rows go to numba's threads; one thread, all of them, and four callers at once
+    (one search at a time: :func:`woolview.dense._kernels.search`) give the same
+    bits."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import numba
+
+    from woolview.dense.candidates import window_distances
+
+    field, desc, centres, window, allowed = search_case[:5]
+    every = window_distances(field, desc, centres, window, allowed)
+    n = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        one = window_distances(field, desc, centres, window, allowed)
+    finally:
+        numba.set_num_threads(n)
+    assert np.array_equal(one, every)
+    with ThreadPoolExecutor(4) as pool:
+        runs = list(pool.map(lambda _: window_distances(field, desc, centres, window, allowed),
+                             range(8)))
+    assert all(np.array_equal(r, every) for r in runs)

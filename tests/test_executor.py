@@ -129,6 +129,23 @@ def test_make_executor_choices_and_machine_sizing(monkeypatch):
 # a real local cluster
 
 
+def _thread_settings() -> tuple[str | None, str | None, int]:
+    import numba
+
+    return (os.environ.get("OPENCV_FOR_THREADS_NUM"), os.environ.get("NUMBA_NUM_THREADS"),
+            numba.get_num_threads())
+
+
+def test_local_workers_share_the_cores_among_their_thread_pools(cluster):
+    """Each of the two workers gets half the cores for OpenCV's and numba's pools (the
+    dense search would otherwise start a thread per core in every worker)."""
+    from woolview.executor import _cpu_count
+
+    share = max(1, _cpu_count() // 2)
+    settings = cluster.client.run(_thread_settings)
+    assert sorted(settings.values()) == [(str(share), str(share), share)] * 2
+
+
 def test_results_stream_back_as_tasks_finish(cluster):
     pids = set(_worker_pids(cluster).values())
     assert cluster.slots == 2 and os.getpid() not in pids

@@ -387,13 +387,15 @@ class DaskExecutor(Executor):
             )
         try:
             template = cluster.new_spec
-            # the machine's cores shared by the workers: OpenCV's own pool would take
-            # them all in each worker (Dask already sets OMP_NUM_THREADS=1 and the like)
+            # the machine's cores shared by the workers: OpenCV's and numba's own pools
+            # would take them all in each worker (Dask already sets OMP_NUM_THREADS=1
+            # and the like)
             share = str(max(1, _cpu_count() // n))
             for k in range(n):
                 options = dict(template["options"])
                 env = dict(options.get("env") or {})
                 env.setdefault("OPENCV_FOR_THREADS_NUM", share)
+                env.setdefault("NUMBA_NUM_THREADS", share)
                 if k < len(self._gpus):
                     name = f"gpu{k}"
                     env["CUDA_VISIBLE_DEVICES"] = self._gpus[k]

@@ -7,19 +7,31 @@ traffic, not arithmetic, set the time (7 s of a 2464 x 1028 pair's 11 s dense
 stage). Here each position's descriptor is built, normalised (Lowe's clip
 included) and dotted in registers, with the same float32 arithmetic as
 :func:`woolview.dense.descriptors.describe`, so the distances agree with it to
-float32 rounding.
+float32 rounding. The before descriptors are shared out among numba's threads
+(``prange``, :data:`CHUNK` rows at a time through :func:`search`;
+``NUMBA_NUM_THREADS``, all cores unless set): each row is computed as on one
+thread, so the distances are the same bits however many threads run.
 """
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
-from numba import njit
+from numba import njit, parallel_chunksize, prange
 
 CLIP = np.float32(0.2)
 """Lowe's clipping threshold (:data:`woolview.dense.descriptors.CLIP`)."""
 
+CHUNK = 16
+"""Rows of :func:`window_distances` a thread takes at a time, as threads come free: a
+row whose window lies off the fleece costs next to nothing, so equal shares of the rows
+are not equal work."""
 
-@njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
+_SEARCH_LOCK = threading.Lock()
+
+
+@njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
 def window_distances(channels, offsets, cell_weight, desc, centres, window, allowed):
     """``||f1 - f2||`` of each before descriptor against every position of its window.
 
@@ -50,8 +62,8 @@ def window_distances(channels, offsets, cell_weight, desc, centres, window, allo
     nori = channels.shape[2]
     nd = ncell * nori
     out = np.full((nb, npos), np.inf)
-    v = np.empty(nd, np.float32)  # one descriptor, reused
-    for b in range(nb):
+    for b in prange(nb):
+        v = np.empty(nd, np.float32)  # one after descriptor, reused along the row
         db = desc[b]
         for p in range(npos):
             x = centres[b, 0] + window[p, 0]
@@ -88,6 +100,16 @@ def window_distances(channels, offsets, cell_weight, desc, centres, window, allo
     return out
 
 
+def search(channels, offsets, cell_weight, desc, centres, window, allowed):
+    """:func:`window_distances` on numba's threads, :data:`CHUNK` rows at a time, one
+    call at a time in a process: each call already takes all the threads, and numba's
+    fallback thread pool (``workqueue``, where neither TBB nor OpenMP loads) ends the
+    process when two threads enter it at once."""
+    with _SEARCH_LOCK, parallel_chunksize(CHUNK):
+        return window_distances(channels, offsets, cell_weight, desc, centres, window,
+                                allowed)
+
+
 @njit(cache=True, nogil=True)
 def orientation_split(mag, bins, n_orient):
     """Gradient magnitude split between the two nearest of ``n_orient`` orientation bins.
@@ -122,7 +144,6 @@ def load_kernels() -> None:
     work under way can spend on another thread beforehand."""
     plane = np.zeros((4, 4), np.float32)
     orientation_split(plane, plane, 8)
-    window_distances(np.zeros((4, 4, 8), np.float32), np.zeros((16, 2), np.int64),
-                     np.zeros(16, np.float32), np.zeros((1, 128), np.float32),
-                     np.zeros((1, 2), np.int64), np.zeros((1, 2), np.int64),
-                     np.zeros((4, 4), np.bool_))
+    search(np.zeros((4, 4, 8), np.float32), np.zeros((16, 2), np.int64),
+           np.zeros(16, np.float32), np.zeros((1, 128), np.float32),
+           np.zeros((1, 2), np.int64), np.zeros((1, 2), np.int64), np.zeros((4, 4), np.bool_))

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._kernels import window_distances as _window_distances
+from ._kernels import search as _window_distances
 from .descriptors import DescriptorField, describe
 
 __all__ = ["search_candidates", "window_distances", "window_offsets"]
@@ -33,7 +33,8 @@ def window_distances(field: DescriptorField, desc: np.ndarray, centres: np.ndarr
     """``||f1 - f2||`` of ``desc`` (B, 128) against the descriptors at ``centres``
     (B, 2) int plus each ``window`` offset (P, 2): (B, P), ``inf`` off ``allowed`` or
     on a patch without gradient. The compiled loop of :mod:`woolview.dense._kernels`:
-    the distances :func:`_distances` gives, without its (B, P, 128) temporaries."""
+    the distances :func:`_distances` gives, without its (B, P, 128) temporaries, on
+    numba's threads."""
     return _window_distances(
         np.ascontiguousarray(field.channels, np.float32),
         np.ascontiguousarray(field.offsets, np.int64),
