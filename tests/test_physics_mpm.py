@@ -119,11 +119,13 @@ class TestSettle:
         assert np.abs(sim.positions() - pos).max() < 1e-6
 
 
-class TestFracture:
-    @pytest.fixture(scope="class")
-    def runs(self):
-        return {deg: pull_bar(deg) for deg in (0, 90, 45, -45)}
+@pytest.fixture(scope="module")
+def runs():
+    """The bar pulled with its fibres at 0, 90, 45 and -45 degrees, once for the module."""
+    return {deg: pull_bar(deg) for deg in (0, 90, 45, -45)}
 
+
+class TestFracture:
     def test_pull_across_fibres_cuts_the_bar_along_them(self, runs):
         pos, shape, hist, _ = runs[90]
         tangent, coherence = crack_tangent(hist[-1], shape)
