@@ -209,6 +209,7 @@ class _Graph:
         self.x1, self.y1 = f1[:, 0].tolist(), f1[:, 1].tolist()
         self.x2, self.y2 = f2[:, 0].tolist(), f2[:, 1].tolist()
         self.alive = np.ones(n, dtype=bool)
+        self.live = bytearray(b"\x01") * n  # the same, for reads of one node
         self.n_alive = n
         self.cand = cand.tolist()
         self.ncand = ncand.tolist()
@@ -263,21 +264,25 @@ class _Graph:
         """Node ``i``'s next alive candidate, or, once its list is used up, the nearest
         alive points that are not already its neighbours (all nearer alive points are)
         as a new list; -1 when there is none."""
-        alive, row = self.alive, self.cand[i]
+        live, row = self.live, self.cand[i]
         p, m = self.ptr[i], self.ncand[i]
         while p < m:
             q = row[p]
             p += 1
-            if alive[q]:
+            if live[q]:
                 self.ptr[i] = p
                 return q
         d = ((self.f1 - self.f1[i]) ** 2).sum(axis=1)
-        free = alive & (d > 0.0)
+        free = self.alive & (d > 0.0)
         free[i] = False
         taken = [j for j in self.nbr[i] if j >= 0]
         free[taken] = False
         idx = np.flatnonzero(free)
-        idx = idx[np.argsort(d[idx], kind="stable")[: self.width]].tolist()
+        near = d[idx]
+        if len(idx) > self.width:  # the nearest `width` alone (ties to the lower index)
+            keep = np.flatnonzero(near <= np.partition(near, self.width - 1)[self.width - 1])
+            idx, near = idx[keep], near[keep]
+        idx = idx[np.argsort(near, kind="stable")[: self.width]].tolist()
         self.cand[i] = idx + [-1] * (self.width - len(idx))
         self.ncand[i] = len(idx)
         self.ptr[i] = 1 if idx else 0
@@ -285,17 +290,18 @@ class _Graph:
 
     def largest(self) -> tuple[float, int]:
         """The largest residual of an alive node and that node (the lowest on ties)."""
-        heap, alive, res = self.heap, self.alive, self.res
+        heap, live, res = self.heap, self.live, self.res
         while heap:
             neg, i = heap[0]
-            if alive[i] and -neg == res[i]:
+            if live[i] and -neg == res[i]:
                 return -neg, i
             heapq.heappop(heap)
         return -math.inf, -1
 
     def prune(self, tau: float, order: list[int], max_steps: int) -> int:
         """Up to ``max_steps`` pruning steps; the pruned nodes are appended to ``order``."""
-        alive, nbr, res, users, k = self.alive, self.nbr, self.res, self.users, self.k
+        alive, live, nbr, res, users, k = (self.alive, self.live, self.nbr, self.res,
+                                           self.users, self.k)
         for _ in range(max_steps):
             if self.n_alive < k + 1:
                 return _TOO_FEW
@@ -304,10 +310,11 @@ class _Graph:
                 return _CONVERGED
             heapq.heappop(self.heap)
             alive[j] = False
+            live[j] = 0
             self.n_alive -= 1
             order.append(j)
             for i in users[j]:
-                if not alive[i]:
+                if not live[i]:
                     continue
                 row = nbr[i]
                 slot = row.index(j)
