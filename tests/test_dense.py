@@ -421,3 +421,32 @@ def test_search_loop_same_bits_on_any_number_of_threads(search_case):
         runs = list(pool.map(lambda _: window_distances(field, desc, centres, window, allowed),
                              range(8)))
     assert all(np.array_equal(r, every) for r in runs)
+
+
+def test_concurrent_searches_on_numbas_fallback_thread_pool():
+    """numba's ``workqueue`` pool (the one left where neither TBB nor OpenMP loads) ends
+    the process when two threads enter it at once; the search lets one in at a time,
+    so eight searches from four threads finish there, each with the lone search's bits."""
+    import os
+
+    from tests.helpers import fresh_python
+
+    code = (
+        "import numpy as np, numba\n"
+        "from concurrent.futures import ThreadPoolExecutor\n"
+        "from woolview.dense import _kernels as K\n"
+        "rng = np.random.default_rng(0)\n"
+        "args = (rng.random((60, 90, 8), dtype=np.float32),\n"
+        "        rng.integers(-6, 7, (16, 2)).astype(np.int64),\n"
+        "        rng.random(16).astype(np.float32), rng.random((300, 128), dtype=np.float32),\n"
+        "        np.column_stack([rng.integers(0, 90, 300), rng.integers(0, 60, 300)]),\n"
+        "        np.column_stack([np.repeat(np.arange(-4, 5, 2), 5),\n"
+        "                         np.tile(np.arange(-4, 5, 2), 5)]).astype(np.int64),\n"
+        "        np.ones((60, 90), np.bool_))\n"
+        "ref = K.search(*args)\n"
+        "with ThreadPoolExecutor(4) as pool:\n"
+        "    runs = list(pool.map(lambda _: K.search(*args), range(8)))\n"
+        "print(numba.threading_layer(), all(np.array_equal(r, ref) for r in runs))\n"
+    )
+    env = {**os.environ, "NUMBA_THREADING_LAYER": "workqueue", "NUMBA_NUM_THREADS": "2"}
+    assert fresh_python(code, env) == ["workqueue", "True"]
