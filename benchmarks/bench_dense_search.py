@@ -29,18 +29,18 @@ from woolview.pipeline import preload, register
 
 
 def _calls(pair) -> list[tuple]:
-    loop = candidates._window_distances
+    loop = candidates._search
     calls: list[tuple] = []
 
     def record(*args):
         calls.append(args)
         return loop(*args)
 
-    candidates._window_distances = record
+    candidates._search = record
     try:
         register(pair, preset("dense"))
     finally:
-        candidates._window_distances = loop
+        candidates._search = loop
     return calls
 
 
@@ -51,7 +51,7 @@ def _best(args: tuple, threads: int, repeats: int) -> tuple[float, np.ndarray]:
         best, out = np.inf, None
         for _ in range(repeats):
             t = time.perf_counter()
-            out = candidates._window_distances(*args)
+            out = candidates._search(*args)
             best = min(best, time.perf_counter() - t)
         return best, out
     finally:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._kernels import search as _window_distances
+from ._kernels import search as _search
 from .descriptors import DescriptorField, describe
 
 __all__ = ["search_candidates", "window_distances", "window_offsets"]
@@ -35,7 +35,7 @@ def window_distances(field: DescriptorField, desc: np.ndarray, centres: np.ndarr
     on a patch without gradient. The compiled loop of :mod:`woolview.dense._kernels`:
     the distances :func:`_distances` gives, without its (B, P, 128) temporaries, on
     numba's threads."""
-    return _window_distances(
+    return _search(
         np.ascontiguousarray(field.channels, np.float32),
         np.ascontiguousarray(field.offsets, np.int64),
         np.ascontiguousarray(field.cell_weight, np.float32),

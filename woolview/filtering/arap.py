@@ -208,8 +208,10 @@ class _Graph:
         self.width = cand.shape[1]
         self.x1, self.y1 = f1[:, 0].tolist(), f1[:, 1].tolist()
         self.x2, self.y2 = f2[:, 0].tolist(), f2[:, 1].tolist()
-        self.alive = np.ones(n, dtype=bool)
-        self.live = bytearray(b"\x01") * n  # the same, for reads of one node
+        # one liveness flag a node: read one at a time from the bytearray (NumPy's reads of
+        # one element are slow), as a whole through the array, a view of the same bytes
+        self.live = bytearray(b"\x01") * n
+        self.alive = np.frombuffer(self.live, dtype=bool)
         self.n_alive = n
         self.cand = cand.tolist()
         self.ncand = ncand.tolist()
@@ -300,8 +302,7 @@ class _Graph:
 
     def prune(self, tau: float, order: list[int], max_steps: int) -> int:
         """Up to ``max_steps`` pruning steps; the pruned nodes are appended to ``order``."""
-        alive, live, nbr, res, users, k = (self.alive, self.live, self.nbr, self.res,
-                                           self.users, self.k)
+        live, nbr, res, users, k = self.live, self.nbr, self.res, self.users, self.k
         for _ in range(max_steps):
             if self.n_alive < k + 1:
                 return _TOO_FEW
@@ -309,7 +310,6 @@ class _Graph:
             if worst < tau:
                 return _CONVERGED
             heapq.heappop(self.heap)
-            alive[j] = False
             live[j] = 0
             self.n_alive -= 1
             order.append(j)
