@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -244,14 +245,17 @@ def densify(
     allowed = after_mask
     if cfg.min_edge_distance > 0:
         allowed = edge_distance(after_mask) > cfg.min_edge_distance
-    fb = descriptor_field(pair.before, cfg.bin_size, roi=_roi(pts, shape))
-    desc_b = describe(fb, pts)
+    # both photos' fields at once (OpenCV and the compiled loop let go of the GIL)
+    with ThreadPoolExecutor(max_workers=1) as helper:
+        after_field = helper.submit(descriptor_field, pair.after, cfg.bin_size, roi=after_mask)
+        fb = descriptor_field(pair.before, cfg.bin_size, roi=_roi(pts, shape))
+        desc_b = describe(fb, pts)
+        fa: DescriptorField = after_field.result()
     turn = np.radians(cfg.turn_deg) if cfg.turn_deg < 180.0 else None
     if turn is None:
         del fb
     has_desc = np.einsum("ij,ij->i", desc_b, desc_b) > 0.5
     pts, desc_b = pts[has_desc], desc_b[has_desc]
-    fa: DescriptorField = descriptor_field(pair.after, cfg.bin_size, roi=after_mask)
     timings["descriptors"] = time.perf_counter() - t
 
     st = _Front(np.asarray(sparse.before_xy, np.float64), np.asarray(sparse.after_xy, np.float64))
