@@ -40,3 +40,60 @@ def test_register_and_demo_run_numpy_with_one_blas_thread(command, tmp_path):
     out = _run(code)
     # the command loaded NumPy itself, after setting the variable
     assert out[-3:] == ["threads", "1", "True"]
+
+
+def test_one_blas_thread_for_a_block_and_back_after_the_last_of_several_threads():
+    # in a fresh interpreter whose NumPy started BLAS with two threads
+    code = """
+import threading
+import numpy
+import scipy.linalg
+from threadpoolctl import threadpool_info
+from woolview.core.threads import one_blas_thread
+
+def counts():
+    return sorted({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
+
+print(*counts())
+inside, a_in, b_out = threading.Event(), threading.Event(), threading.Event()
+seen = {}
+
+def a():
+    with one_blas_thread():
+        a_in.set()
+        b_out.wait()
+        seen["a after b left"] = counts()
+
+def b():
+    a_in.wait()
+    with one_blas_thread():
+        seen["b"] = counts()
+    b_out.set()
+
+ta, tb = threading.Thread(target=a), threading.Thread(target=b)
+ta.start(); tb.start(); ta.join(); tb.join()
+print(*seen["b"], *seen["a after b left"], *counts())
+"""
+    out = _run(code, OPENBLAS_NUM_THREADS="2")
+    assert out == ["2", "1", "1", "2"]
+    # with one thread already in the environment the block changes nothing
+    assert _run(code, OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1") == ["1", "1", "1", "1"]
+
+
+def test_register_runs_with_one_blas_thread():
+    code = f"""
+import numpy
+from threadpoolctl import threadpool_info
+from woolview.io.images import load_pair
+from woolview.pipeline import register
+
+def blas():
+    return sorted({{i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}})
+
+during = set()
+register(load_pair({str(SAMPLE / "before.png")!r}, {str(SAMPLE / "after.png")!r}), "sparse",
+         progress=lambda stage, fraction: during.update(blas()))
+print(*blas(), "|", *sorted(during))
+"""
+    # during every stage one thread, and the caller's two again afterwards
+    assert _run(code, OPENBLAS_NUM_THREADS="2") == ["2", "|", "1"]

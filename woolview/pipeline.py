@@ -22,6 +22,7 @@ from ._lazy import lazy_getattr
 from .core.config import RegistrationConfig, as_config
 from .core.errors import TooFewMatchesError
 from .core.progress import CancelArg, ProgressCallback, timed
+from .core.threads import one_blas_thread
 from .core.types import ImagePair, Matches
 from .features import detect_pair, match_features
 from .segment import fleece_masks
@@ -114,8 +115,21 @@ def register(
     Raises
     ------
     EmptyMaskError, TooFewMatchesError, Cancelled, ConfigError
+
+    Notes
+    -----
+    The registration runs with NumPy's and SciPy's BLAS on one thread
+    (:func:`woolview.core.threads.one_blas_thread`), as the command line and the app
+    start them: its matrix products are small, and idle BLAS threads would take the
+    cores from the dense stage's compiled search and OpenCV's threads.
     """
     config = as_config(config)
+    with one_blas_thread():
+        return _register(pair, config, progress, cancel)
+
+
+def _register(pair: ImagePair, config: RegistrationConfig, progress: ProgressCallback | None,
+              cancel: CancelArg) -> RegistrationResult:
     timings: dict[str, float] = {}
     with timed(timings, "segment", progress, cancel):
         masks = fleece_masks(pair, config.segment)

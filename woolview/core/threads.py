@@ -1,11 +1,16 @@
-"""How many threads the linear-algebra library may start, set before NumPy loads."""
+"""How many threads the linear-algebra library may use: set before NumPy loads, or for
+the length of a block."""
 
 from __future__ import annotations
 
 import os
 import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
 
-__all__ = ["limit_blas_threads"]
+__all__ = ["limit_blas_threads", "one_blas_thread"]
 
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -31,3 +36,46 @@ def limit_blas_threads() -> bool:
     for var in BLAS_THREAD_VARIABLES:
         os.environ.setdefault(var, "1")
     return True
+
+
+_lock = threading.Lock()
+_holders = 0
+_limits: Any = None
+
+
+@contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Run the block with every loaded BLAS (NumPy's, SciPy's, OpenCV's) on one thread.
+
+    What :func:`limit_blas_threads` does for a whole process, for a caller that
+    imported NumPy with its default threads (a script, a notebook, a test): idle
+    OpenBLAS threads spin for a while after each matrix product, and in the dense
+    stage they took the cores from the compiled search between the classifier's
+    products (a ``dense`` registration of a 2464 x 1028 pair on two cores: search
+    1.6 s with the default threads, 0.7 s with one). The limit is process-wide
+    (``threadpoolctl``); blocks entered from several threads at once share it, and
+    the threads of before are back when the last one leaves. It covers the BLAS
+    libraries loaded when the block starts, SciPy's included (imported for it).
+    Nothing is done when the environment already gives OpenBLAS and MKL one thread.
+    """
+    global _holders, _limits
+    if all(os.environ.get(v) == "1" for v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")):
+        yield
+        return
+    with _lock:
+        if _holders == 0:
+            # SciPy's own BLAS loads with scipy.linalg, which a registration needs
+            # anyway: loaded now, it is limited too (a library loaded later is not)
+            import scipy.linalg  # noqa: F401
+            from threadpoolctl import threadpool_limits
+
+            _limits = threadpool_limits(limits=1, user_api="blas")
+        _holders += 1
+    try:
+        yield
+    finally:
+        with _lock:
+            _holders -= 1
+            if _holders == 0:
+                _limits.restore_original_limits()
+                _limits = None
