@@ -55,7 +55,7 @@ def counts():
     return sorted({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
 
 print(*counts())
-inside, a_in, b_out = threading.Event(), threading.Event(), threading.Event()
+a_in, b_out = threading.Event(), threading.Event()
 seen = {}
 
 def a():

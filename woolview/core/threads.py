@@ -52,7 +52,7 @@ def one_blas_thread() -> Iterator[None]:
     OpenBLAS threads spin for a while after each matrix product, and in the dense
     stage they took the cores from the compiled search between the classifier's
     products (a ``dense`` registration of a 2464 x 1028 pair on two cores: search
-    1.6 s with the default threads, 0.7 s with one). The limit is process-wide
+    1.65 s with the default threads, 0.83 s with one; ``benchmarks/bench_blas_threads.py``). The limit is process-wide
     (``threadpoolctl``); blocks entered from several threads at once share it, and
     the threads of before are back when the last one leaves. It covers the BLAS
     libraries loaded when the block starts, SciPy's included (imported for it).
