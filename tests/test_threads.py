@@ -42,9 +42,11 @@ def test_register_and_demo_run_numpy_with_one_blas_thread(command, tmp_path):
     assert out[-3:] == ["threads", "1", "True"]
 
 
-def test_one_blas_thread_for_a_block_and_back_after_the_last_of_several_threads():
-    # in a fresh interpreter whose NumPy started BLAS with two threads
+def test_one_blas_thread_for_a_block_and_back_after_it_from_any_thread():
+    # in a fresh interpreter whose NumPy started BLAS with two threads; a enters first
+    # and sets the limit, b enters while a holds it
     code = """
+import sys
 import threading
 import numpy
 import scipy.linalg
@@ -54,30 +56,50 @@ from woolview.core.threads import one_blas_thread
 def counts():
     return sorted({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
 
-print(*counts())
-a_in, b_out = threading.Event(), threading.Event()
+a_first = sys.argv[1] == "a"
+a_in, b_in, first_out = threading.Event(), threading.Event(), threading.Event()
 seen = {}
 
 def a():
     with one_blas_thread():
         a_in.set()
-        b_out.wait()
-        seen["a after b left"] = counts()
+        b_in.wait()
+        if not a_first:
+            first_out.wait()
+        seen["a"] = counts()
+    if a_first:
+        first_out.set()
 
 def b():
     a_in.wait()
     with one_blas_thread():
+        b_in.set()
+        if a_first:
+            first_out.wait()
         seen["b"] = counts()
-    b_out.set()
+    if not a_first:
+        first_out.set()
 
+print(*counts())
 ta, tb = threading.Thread(target=a), threading.Thread(target=b)
 ta.start(); tb.start(); ta.join(); tb.join()
-print(*seen["b"], *seen["a after b left"], *counts())
+print(*seen["a"], *seen["b"], *counts())
+with one_blas_thread():
+    seen["main"] = counts()
+print(*seen["main"], *counts())
 """
-    out = _run(code, OPENBLAS_NUM_THREADS="2")
-    assert out == ["2", "1", "1", "2"]
+    clean = {k: v for k, v in os.environ.items() if k not in VARS}
+    run = lambda first: fresh_python(code.replace("sys.argv[1]", repr(first)),  # noqa: E731
+                                     env={**clean, "OPENBLAS_NUM_THREADS": "2"})
+    # b leaves first: a still holds the limit, and gives the two threads back
+    assert run("b") == ["2", "1", "1", "2", "1", "2"]
+    # a leaves first: the two threads are back at once, and b's leaving keeps them;
+    # a later block, here from the main thread, sets the limit again
+    assert run("a") == ["2", "1", "2", "2", "1", "2"]
     # with one thread already in the environment the block changes nothing
-    assert _run(code, OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1") == ["1", "1", "1", "1"]
+    assert fresh_python(code.replace("sys.argv[1]", "'a'"),
+                        env={**clean, "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+                        ) == ["1"] * 6
 
 
 def test_register_runs_with_one_blas_thread():

@@ -8,7 +8,6 @@ import sys
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
 
 __all__ = ["limit_blas_threads", "one_blas_thread"]
 
@@ -39,8 +38,7 @@ def limit_blas_threads() -> bool:
 
 
 _lock = threading.Lock()
-_holders = 0
-_limits: Any = None
+_owner: threading.Thread | None = None
 
 
 @contextmanager
@@ -52,30 +50,35 @@ def one_blas_thread() -> Iterator[None]:
     OpenBLAS threads spin for a while after each matrix product, and in the dense
     stage they took the cores from the compiled search between the classifier's
     products (a ``dense`` registration of a 2464 x 1028 pair on two cores: search
-    1.65 s with the default threads, 0.83 s with one; ``benchmarks/bench_blas_threads.py``). The limit is process-wide
-    (``threadpoolctl``); blocks entered from several threads at once share it, and
-    the threads of before are back when the last one leaves. It covers the BLAS
-    libraries loaded when the block starts, SciPy's included (imported for it).
-    Nothing is done when the environment already gives OpenBLAS and MKL one thread.
+    1.65 s with the default threads, 0.83 s with one; ``benchmarks/bench_blas_threads.py``).
+
+    The limit is process-wide (``threadpoolctl``), so one block at a time sets it: the
+    thread that sets it gives the caller's threads back when it leaves (in the same
+    thread, as ``threadpoolctl`` needs for OpenBLAS's shared pool), and a block entered
+    meanwhile from another thread runs under that limit while it lasts and changes
+    nothing itself. It covers the BLAS libraries loaded when the block starts, SciPy's
+    included (imported for it). Nothing is done when the environment already gives
+    OpenBLAS and MKL one thread.
     """
-    global _holders, _limits
+    global _owner
     if all(os.environ.get(v) == "1" for v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")):
         yield
         return
     with _lock:
-        if _holders == 0:
-            # SciPy's own BLAS loads with scipy.linalg, which a registration needs
-            # anyway: loaded now, it is limited too (a library loaded later is not)
-            import scipy.linalg  # noqa: F401
-            from threadpoolctl import threadpool_limits
-
-            _limits = threadpool_limits(limits=1, user_api="blas")
-        _holders += 1
-    try:
+        mine = _owner is None
+        if mine:
+            _owner = threading.current_thread()
+    if not mine:
         yield
+        return
+    try:
+        # SciPy's own BLAS loads with scipy.linalg, which a registration needs anyway:
+        # loaded now, it is limited too (a library loaded later is not)
+        import scipy.linalg  # noqa: F401
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
     finally:
         with _lock:
-            _holders -= 1
-            if _holders == 0:
-                _limits.restore_original_limits()
-                _limits = None
+            _owner = None
