@@ -7,7 +7,8 @@ Reads the ``markers.csv`` of a ``woolview eval`` output folder (by default the o
 ``unmarked/``, the truth moved onto the unmarked photos; ``--as-found`` for the markers
 as found) and splits the moved markers of ``--method`` by two distances: from the true
 after position to the edge of the after fleece, and from the before position to the edge
-of the before fleece (both masks as ``register`` segments the pair's photos). A marker
+of the before fleece (both masks as the method's configuration segments the pair's
+photos; a peer method's as the presets do). A marker
 within ``--within`` px of the after edge but farther than that from the before edge sits
 beside the tear (the edge the skirting made); within it of both, at the fleece's own
 edge; farther than it from the after edge, inside the kept fleece. Printed per group: the
@@ -27,6 +28,7 @@ import numpy as np
 from _common import dataset_path
 
 from woolview.core.config import preset
+from woolview.eval.methods import method_config
 from woolview.io.dataset import discover_dataset
 from woolview.io.images import load_pair
 from woolview.segment import fleece_masks
@@ -60,7 +62,7 @@ def main() -> None:
     if not rows:
         raise SystemExit(f"{path} has no moved markers of {a.method}")
     pairs = {dp.name: dp for dp in discover_dataset(dataset_path(a.dataset))}
-    segment = preset("sparse").segment
+    segment = (method_config(a.method) or preset("sparse")).segment
     groups: dict[str, list[tuple[float, float]]] = defaultdict(list)
     for name, rs in sorted(rows.items()):
         dp = pairs[name]
