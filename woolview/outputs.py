@@ -28,11 +28,9 @@ unverified. One writer per folder at a time.
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import os
 import tempfile
-import zipfile
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -41,12 +39,12 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import cv2
 import numpy as np
 
 from .core.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text, json_bytes
 from .core.errors import IncompleteResultError, OutputError
 from .core.types import ImagePair
+from .io.encode import npz_bytes, png_bytes
 from .io.images import save_image
 from .refine.confidence import (
     LOW_CONFIDENCE,
@@ -86,11 +84,6 @@ _FILES_OF_FORMAT = {1: tuple(n for k, n in RESULT_FILES.items() if k != "confide
                     2: tuple(RESULT_FILES.values())}
 REGISTRATION_ARRAYS = ("map_x", "map_y", "removed", "before_mask", "after_mask")
 """Arrays every ``registration.npz`` holds; format 2 adds ``confidence``."""
-NPZ_LEVEL = 1
-"""zlib level of ``registration.npz``: on a 2464 x 1028 pair 0.39 s against 0.66 s for
-``np.savez_compressed``'s level 6, for a file 0.5 % larger. The pictures keep OpenCV's
-default PNG encoding (its fast setting: an explicit level 1 is twice as slow and 3 %
-larger)."""
 _OWN_NAMES = (*RESULT_FILES.values(), MANIFEST, INCOMPLETE)
 _PROBE_PREFIX = ".woolview-probe-"
 _INCOMPLETE_TEXT = (
@@ -221,30 +214,7 @@ def _registration_npz_bytes(result: RegistrationResult) -> bytes:
     }
     if result.confidence is not None:
         arrays["confidence"] = result.confidence.astype(np.float16)
-    return _npz_bytes(arrays, NPZ_LEVEL)
-
-
-def _npz_bytes(arrays: dict[str, np.ndarray], level: int) -> bytes:
-    """An ``.npz`` (what ``np.savez_compressed`` writes, at zlib ``level``)."""
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=level) as z:
-        for name, arr in arrays.items():
-            member = io.BytesIO()
-            np.lib.format.write_array(member, np.asanyarray(arr), allow_pickle=False)
-            z.writestr(name + ".npy", member.getvalue())
-    return buf.getvalue()
-
-
-def _png_bytes(image: np.ndarray) -> bytes:
-    """An RGB (or grey) uint8 picture as PNG (what :func:`~woolview.io.images.save_image`
-    writes), to be written by the caller."""
-    arr = np.asarray(image)
-    if arr.ndim == 3:
-        arr = arr[:, :, ::-1]
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(arr))
-    if not ok:
-        raise OutputError("cannot encode a PNG picture")
-    return buf.tobytes()
+    return npz_bytes(arrays)
 
 
 def load_registration_npz(path: str | Path) -> dict[str, np.ndarray]:
@@ -306,23 +276,22 @@ def save_result(
     def overlay() -> bytes:
         line_conf = line_confidence(result.confidence, result.skirting_line,
                                     removed=result.removed)
-        return _png_bytes(draw_overlay(
+        return png_bytes(draw_overlay(
             pair.before, result.removed, result.skirting_line, before_mask=result.before_mask,
             line_confidence=line_conf, low_confidence=LOW_CONFIDENCE))
 
     # The arrays are compressed and the pictures drawn and encoded on two threads
-    # (OpenCV and zlib let go of the GIL), the longest first (on a 2464 x 1028 pair
-    # about 0.45, 0.26, 0.3, 0.18, 0.09 and 0.01 s): the files are the same as one
-    # by one. Each file's fingerprint is taken from the bytes written.
+    # (OpenCV, NumPy and ISA-L let go of the GIL), the longest first: the files are
+    # the same as one by one. Each file's fingerprint is taken from the bytes written.
     jobs = {
         "registration": lambda: _registration_npz_bytes(result),
-        "matches": lambda: _png_bytes(draw_matches(
+        "matches": lambda: png_bytes(draw_matches(
             pair.before, pair.after, result.putative, result.inliers)),
-        "confidence": lambda: _png_bytes(
+        "confidence": lambda: png_bytes(
             draw_confidence(pair.before, result.confidence, removed=result.removed)),
         "overlay": overlay,
-        "warped_after": lambda: _png_bytes(result.warped_after(pair.after)),
-        "removed": lambda: _png_bytes(result.removed.astype(np.uint8) * 255),
+        "warped_after": lambda: png_bytes(result.warped_after(pair.after)),
+        "removed": lambda: png_bytes(result.removed.astype(np.uint8) * 255),
     }
     with ThreadPoolExecutor(max_workers=2) as pool:
         for f in [pool.submit(lambda k=key, make=make: write(k, make()))

@@ -322,12 +322,20 @@ def pair_from_arrays(before: np.ndarray, after: np.ndarray, name: str = "pair") 
 def save_image(path: str | Path, image: np.ndarray) -> None:
     """Write an RGB (or grey) uint8 image atomically; the format follows the suffix."""
     from ..core.atomic import atomic_write_bytes
+    from .encode import png_bytes
 
     path = Path(path)
     arr = np.asarray(image)
+    if path.suffix.lower() in ("", ".png"):
+        try:
+            data = png_bytes(arr)
+        except ValueError as exc:
+            raise ImageLoadError(f"cannot encode image as PNG: {exc}") from exc
+        atomic_write_bytes(path, data)
+        return
     if arr.ndim == 3:
         arr = arr[:, :, ::-1]
-    ok, buf = cv2.imencode(path.suffix or ".png", np.ascontiguousarray(arr))
+    ok, buf = cv2.imencode(path.suffix, np.ascontiguousarray(arr))
     if not ok:
         raise ImageLoadError(f"cannot encode image as {path.suffix}")
     atomic_write_bytes(path, buf.tobytes())

@@ -30,6 +30,7 @@ from ..core.atomic import (
 )
 from ..core.errors import ConfigError
 from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
+from ..io.encode import png_bytes
 from .body import DEFAULT_MM_PER_PX, Body, DirectionMethod, build_body
 from .material import (
     MaterialParams,
@@ -449,16 +450,6 @@ def _fibre_picture(before: np.ndarray, body: Body, max_side: int = 1600) -> np.n
     return np.ascontiguousarray(out)
 
 
-def _png_bytes(image: np.ndarray) -> bytes:
-    import cv2
-
-    arr = np.asarray(image)
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(arr[..., ::-1] if arr.ndim == 3 else arr))
-    if not ok:
-        raise SimulationError("cannot encode a PNG frame")
-    return buf.tobytes()
-
-
 def _gif_bytes(frames: list[np.ndarray], fps: float) -> bytes:
     import imageio.v3 as iio
 
@@ -661,7 +652,7 @@ def write_simulation(
         frame = render_particles(result.positions_px(f), body.colours, result.damage[f],
                                  pair.shape, spacing_px=spacing_px)
         path = out / "frames" / f"frame_{f:03d}.png"
-        atomic_write_bytes(path, _png_bytes(frame))
+        atomic_write_bytes(path, png_bytes(frame))
         pictures.append(frame)
         report(progress, "write", 0.6 * (f + 1) / result.num_frames)
         check_cancel(cancel)
@@ -692,7 +683,7 @@ def write_simulation(
 
     dimg = damage_image(result.rest_px, result.damage[-1], before_mask)
     files["damage_png"] = out / "damage.png"
-    atomic_write_bytes(files["damage_png"], _png_bytes(damage_rgb(dimg, pair.before)))
+    atomic_write_bytes(files["damage_png"], png_bytes(damage_rgb(dimg, pair.before)))
     files["damage_npz"] = out / "damage.npz"
     atomic_save_npz(files["damage_npz"], damage=dimg,
                     driving_force=damage_image(result.rest_px, result.driving_force, before_mask))
@@ -702,7 +693,7 @@ def write_simulation(
                     clusters=body.clusters, m_per_px=np.float64(body.m_per_px),
                     driving_force=result.driving_force)
     files["fibres"] = out / "fibres.png"
-    atomic_write_bytes(files["fibres"], _png_bytes(_fibre_picture(pair.before, body)))
+    atomic_write_bytes(files["fibres"], png_bytes(_fibre_picture(pair.before, body)))
     report(progress, "write", 0.8)
 
     rest_mesh = scan if scan is not None else mesh_from_mask(
