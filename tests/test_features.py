@@ -111,13 +111,14 @@ def _random_features(rng, n, spread=100.0, offset=0.0):
                     angle=np.zeros(n), response=np.ones(n), method="sift", binary=False)
 
 
-def test_exact_search_finds_the_true_nearest_neighbours():
+@pytest.mark.parametrize("n_query", [700, 100])  # three blocks on two threads; one block
+def test_exact_search_finds_the_true_nearest_neighbours(n_query):
     """The exact search gives OpenCV's brute-force neighbours and distances; FLANN's
     approximate search misses some of them."""
     import woolview.features.match as match
 
     rng = np.random.default_rng(11)
-    query, train = _random_features(rng, 700), _random_features(rng, 600)
+    query, train = _random_features(rng, n_query), _random_features(rng, 600)
     idx, dist = match._knn(query, train, k=2, matcher="exact")
     brute = cv2.BFMatcher(cv2.NORM_L2).knnMatch(query.descriptors, train.descriptors, k=2)
     assert np.array_equal(idx, [[m.trainIdx for m in row] for row in brute])

@@ -14,6 +14,7 @@ factorised once; moving a handle (new ``q``) only changes the right-hand side.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import cv2
@@ -392,8 +393,8 @@ class ARAPDeformation(Deformation):
         w10 = np.where(upper, 0.0, fy - fx)
         w11 = np.where(upper, fy, fx)
         ph, pw = -(-h // k), -(-w // k)
-        out = []
-        for c in range(2):
+
+        def channel(c: int) -> np.ndarray:
             v = values[:, :, c]
             full = (
                 v[:-1, None, :-1, None] * w00[None, :, None, :]
@@ -401,8 +402,11 @@ class ARAPDeformation(Deformation):
                 + v[1:, None, :-1, None] * w10[None, :, None, :]
                 + v[1:, None, 1:, None] * w11[None, :, None, :]
             )
-            out.append(full.reshape(nr * sk, nc * sk)[:ph, :pw].astype(np.float32))
-        return mask_outside(out[0], out[1], mask, k)
+            return full.reshape(nr * sk, nc * sk)[:ph, :pw].astype(np.float32)
+
+        with ThreadPoolExecutor(max_workers=2) as pool:  # NumPy lets go of the GIL
+            map_x, map_y = pool.map(channel, range(2))
+        return mask_outside(map_x, map_y, mask, k)
 
     def refit(
         self,

@@ -27,6 +27,8 @@ trained without it; the README gives the command): ``dense`` moved-marker p90 23
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import cv2
 import numpy as np
 
@@ -102,8 +104,14 @@ class SplineBlend(Deformation):
         _, ny, nx = self.correction.shape
         ry = _interpolation_matrix(np.arange(h) * (k / self.node_px), ny)
         rx = _interpolation_matrix(np.arange(w) * (k / self.node_px), nx)
-        for out, c in zip((map_x, map_y), self.correction.astype(np.float64)):
+
+        def add(out: np.ndarray, c: np.ndarray) -> None:
             out += (ry @ c @ rx.T).astype(np.float32)
+
+        with ThreadPoolExecutor(max_workers=2) as pool:  # NumPy lets go of the GIL
+            for f in [pool.submit(add, out, c) for out, c in
+                      zip((map_x, map_y), self.correction.astype(np.float64))]:
+                f.result()
         return map_x, map_y
 
 
