@@ -13,10 +13,16 @@ def warp_to_before(after: np.ndarray, map_x: np.ndarray, map_y: np.ndarray,
 
     Pixels with a NaN map (outside the before fleece) get ``fill``.
     """
-    mx = np.nan_to_num(map_x, nan=-1e6).astype(np.float32)
-    my = np.nan_to_num(map_y, nan=-1e6).astype(np.float32)
+    mx, my = _remap_coordinates(map_x), _remap_coordinates(map_y)
     return cv2.remap(after, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                      borderValue=(fill, fill, fill) if after.ndim == 3 else fill)
+
+
+def _remap_coordinates(m: np.ndarray) -> np.ndarray:
+    """A float32 copy of a map for ``cv2.remap``, NaN made -1e6 (outside any photo)."""
+    out = np.array(m, dtype=np.float32)
+    cv2.patchNaNs(out, -1e6)
+    return out
 
 
 def removed_mask(
@@ -46,8 +52,7 @@ def removed_mask(
     """
     before_mask = np.asarray(before_mask, dtype=bool)
     # wool mapped beyond the after photo's frame left the view, not the fleece: kept
-    mx = np.nan_to_num(map_x, nan=-1e6).astype(np.float32)
-    my = np.nan_to_num(map_y, nan=-1e6).astype(np.float32)
+    mx, my = _remap_coordinates(map_x), _remap_coordinates(map_y)
     kept_f = cv2.remap(np.asarray(after_mask, dtype=np.uint8) * 255, mx, my, cv2.INTER_LINEAR,
                        borderMode=cv2.BORDER_CONSTANT, borderValue=255)
     removed = before_mask & (kept_f < 128)
@@ -55,7 +60,7 @@ def removed_mask(
         k = cv2.getStructuringElement(
             cv2.MORPH_ELLIPSE, (2 * smooth_radius + 1, 2 * smooth_radius + 1)
         )
-        removed = cv2.morphologyEx(removed.astype(np.uint8), cv2.MORPH_OPEN, k).astype(bool)
+        removed = cv2.morphologyEx(removed.view(np.uint8), cv2.MORPH_OPEN, k).view(bool)
     if min_area > 0 and removed.any():
         labels, n = ndimage.label(removed)
         sizes = np.bincount(labels.ravel())
