@@ -25,6 +25,7 @@ from _common import ROOT, dataset_path, machine
 
 from woolview.core.config import preset
 from woolview.deform import arap as current
+from woolview.deform import model_of
 from woolview.io import discover_dataset
 from woolview.pipeline import register
 
@@ -56,7 +57,7 @@ def main() -> None:
     pair = pairs[args.pair].load()
     cfg = preset("sparse")
     result = register(pair, cfg)
-    fitted = result.deformation
+    fitted = model_of(result.deformation)  # the ARAP fit under the spline blend
     m = result.correspondences
     baseline = _baseline_module(args.baseline)
     dc = cfg.deform

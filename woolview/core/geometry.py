@@ -16,9 +16,12 @@ __all__ = ["best_rotation", "clip_singular_values", "rotation_from_sums", "rotat
 
 def rotation_matrices(c: np.ndarray, s: np.ndarray) -> np.ndarray:
     """``(..., 2, 2)`` matrices ``[[c, -s], [s, c]]``."""
-    c = np.asarray(c, np.float64)
-    s = np.asarray(s, np.float64)
-    return np.stack([np.stack([c, -s], axis=-1), np.stack([s, c], axis=-1)], axis=-2)
+    c, s = np.broadcast_arrays(np.asarray(c, np.float64), np.asarray(s, np.float64))
+    out = np.empty((*c.shape, 2, 2))
+    out[..., 0, 0] = out[..., 1, 1] = c
+    out[..., 0, 1] = -s
+    out[..., 1, 0] = s
+    return out
 
 
 def clip_singular_values(m: np.ndarray, lo: float, hi: float) -> np.ndarray:
