@@ -129,11 +129,13 @@ def test_npz_refuses_object_arrays():
 
 
 def test_npz_past_the_zip_limits_is_written_as_zip64(monkeypatch):
-    arrays = _arrays()
-    monkeypatch.setattr(encode, "_ZIP_LIMIT", 1000)
+    arrays = {"noise": np.random.default_rng(6).random(600), "zeros": np.zeros(5000, np.uint8)}
+    monkeypatch.setattr(encode, "_ZIP_LIMIT", 10_000)
     data = npz_bytes(arrays)
     with zipfile.ZipFile(io.BytesIO(data)) as z:
         assert z.testzip() is None
+        assert all(i.compress_type == zipfile.ZIP_DEFLATED for i in z.infolist())
+        assert all(i.extract_version >= zipfile.ZIP64_VERSION for i in z.infolist())
     with np.load(io.BytesIO(data), allow_pickle=False) as back:
         for name, arr in arrays.items():
             np.testing.assert_array_equal(back[name], arr)

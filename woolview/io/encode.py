@@ -117,18 +117,20 @@ def npz_bytes(arrays: Mapping[str, np.ndarray], *, level: int = NPZ_LEVEL) -> by
         The archive.
     """
     level = _level(level)
+    arrays = {name: np.asanyarray(arr) for name, arr in arrays.items()}
+    # deflate adds at most 5 bytes a 64 KiB block to incompressible data, and a member's
+    # headers about 100 bytes: so the archive's sizes and offsets stay below the limit
+    if (len(arrays) >= 0xFFFF
+            or sum(a.nbytes * 1.001 + 4096 for a in arrays.values()) >= _ZIP_LIMIT):
+        return _zip64_npz(arrays)
     members = []
     for name, arr in arrays.items():
-        header, data = _npy_parts(np.asanyarray(arr))
+        header, data = _npy_parts(arr)
         deflate = isal_zlib.compressobj(level, isal_zlib.DEFLATED, -15)
         comp = [deflate.compress(header), deflate.compress(data), deflate.flush()]
         members.append(((name + ".npy").encode("utf-8"), len(header) + len(data),
                         isal_zlib.crc32(data, isal_zlib.crc32(header)),
                         sum(map(len, comp)), comp))
-    local_size = sum(30 + len(name) + size for name, _, _, size, _ in members)
-    if (len(members) >= 0xFFFF or local_size >= _ZIP_LIMIT
-            or any(raw >= _ZIP_LIMIT for _, raw, _, _, _ in members)):
-        return _zip64_npz(arrays)
     parts: list[bytes] = []
     central: list[bytes] = []
     offset = 0
@@ -166,8 +168,8 @@ def _zip64_npz(arrays: Mapping[str, np.ndarray]) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as z:
         for name, arr in arrays.items():
-            with z.open(zipfile.ZipInfo(name + ".npy"), "w", force_zip64=True) as member:
-                np.lib.format.write_array(member, np.asanyarray(arr), allow_pickle=False)
+            with z.open(name + ".npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, arr, allow_pickle=False)
     return buf.getvalue()
 
 
