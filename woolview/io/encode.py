@@ -1,10 +1,11 @@
 """PNG pictures and ``.npz`` archives as bytes, deflated by ISA-L.
 
 Both formats are plain deflate streams in a simple container; the time goes into the
-deflate. ISA-L (through ``isal``) deflates a registration's outputs about eight times
-faster than the system zlib that OpenCV's PNG encoder and :mod:`zipfile` use, for
-files 2-6 % larger (``benchmarks/bench_encode.py``). The files are standard: any PNG
-reader and :func:`numpy.load` read them, and the same arrays give the same bytes.
+deflate. ISA-L (through ``isal``) deflates a 2464 x 1028 pair's ``registration.npz``
+in 0.07 s against 0.44 s for :mod:`zipfile` with the system zlib, and each picture
+3.5-4 times faster than OpenCV's PNG encoder, for files 2-6 % larger
+(``benchmarks/bench_encode.py``). The files are standard: any PNG reader and
+:func:`numpy.load` read them, and the same arrays give the same bytes.
 
 - :func:`png_bytes`: 8-bit grey, RGB or RGBA, every row with PNG's "up" filter
   (each byte minus the one above it), computed at once with NumPy.
