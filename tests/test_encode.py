@@ -153,3 +153,14 @@ def test_save_image_writes_png_and_keeps_other_formats(tmp_path):
     with pytest.raises(ImageLoadError, match="PNG"):
         save_image(tmp_path / "b.png", rgb.astype(np.float64))
     assert not (tmp_path / "b.png").exists()
+
+
+def test_png_reads_back_in_qt(qapp):
+    """The desktop app shows these pictures through Qt's own PNG reader."""
+    from PySide6.QtGui import QImage
+
+    rgb = np.random.default_rng(7).integers(0, 256, (41, 29, 3), dtype=np.uint8)
+    image = QImage.fromData(png_bytes(rgb)).convertToFormat(QImage.Format.Format_RGB888)
+    assert (image.width(), image.height()) == (29, 41)
+    rows = np.frombuffer(image.constBits(), np.uint8).reshape(41, image.bytesPerLine())
+    np.testing.assert_array_equal(rows[:, :29 * 3].reshape(41, 29, 3), rgb)
