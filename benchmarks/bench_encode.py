@@ -6,11 +6,14 @@
 The pair is registered once. Then each file ``save_result`` encodes is encoded by the
 baseline, what woolview used before (``cv2.imencode`` with OpenCV's default PNG
 settings; ``registration.npz`` through :mod:`zipfile` at zlib level 1), and by
-:func:`woolview.io.encode.png_bytes` / :func:`~woolview.io.encode.npz_bytes`, the two
+:func:`woolview.core.encode.png_bytes` / :func:`~woolview.core.encode.npz_bytes`, the two
 alternating, on one thread; the figure is the median of ``--runs``. The pictures are
 drawn once beforehand, so only the encoding is timed. Printed: seconds and bytes per
 file, whether both decode to the same pixels and arrays, and the whole
-``save_result`` (drawing included, on its two threads) with either encoder.
+``save_result`` (drawing included, on its two threads) with either encoder, and
+``atomic_save_npz``'s encoding of a simulation-like track (60 frames of 20,000 particles,
+float64, random walks): ``np.savez_compressed``, what it used before, against
+``npz_bytes``.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from _common import dataset_path, machine
 from woolview import outputs
 from woolview.core.config import preset
 from woolview.io import discover_dataset, load_pair
-from woolview.io.encode import npz_bytes, png_bytes
+from woolview.core.encode import npz_bytes, png_bytes
 from woolview.pipeline import register
 from woolview.refine.confidence import line_confidence
 from woolview.viz import draw_confidence, draw_matches, draw_overlay
@@ -135,6 +138,22 @@ def main() -> None:
         outputs.png_bytes, outputs.npz_bytes = png_bytes, npz_bytes
     print(f"\nsave_result (drawing and encoding on two threads, files written): "
           f"baseline {tb:.3f} s, now {tn:.3f} s ({tb / tn:.1f}x)")
+
+    rng = np.random.default_rng(0)
+    track = {"times": np.arange(60.0),
+             "positions_m": np.cumsum(rng.normal(0.0, 1e-4, (60, 20_000, 2)), axis=0)
+             + rng.random((1, 20_000, 2)),
+             "damage": rng.random((60, 20_000)).astype(np.float32)}
+
+    def savez_compressed() -> bytes:
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **track)
+        return buf.getvalue()
+
+    tb, tn = _alternate(savez_compressed, lambda: npz_bytes(track), args.runs)
+    print(f"atomic_save_npz's encoding of a 60-frame, 20,000-particle track: "
+          f"np.savez_compressed {tb:.3f} s ({len(savez_compressed()) / 1e6:.2f} MB), "
+          f"npz_bytes {tn:.3f} s ({len(npz_bytes(track)) / 1e6:.2f} MB)")
 
 
 if __name__ == "__main__":

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from woolview.io import encode
-from woolview.io.encode import npz_bytes, png_bytes
+from woolview.core import encode
+from woolview.core.encode import npz_bytes, png_bytes
 
 
 def _pictures():
@@ -164,3 +164,18 @@ def test_png_reads_back_in_qt(qapp):
     assert (image.width(), image.height()) == (29, 41)
     rows = np.frombuffer(image.constBits(), np.uint8).reshape(41, image.bytesPerLine())
     np.testing.assert_array_equal(rows[:, :29 * 3].reshape(41, 29, 3), rgb)
+
+
+def test_atomic_save_npz_deflates_through_npz_bytes_or_stores(tmp_path):
+    from woolview.core.atomic import atomic_save_npz
+
+    arrays = {"zeros": np.zeros((200, 300)), "ramp": np.arange(1000, dtype=np.int32)}
+    for compressed, kind in ((True, zipfile.ZIP_DEFLATED), (False, zipfile.ZIP_STORED)):
+        path = tmp_path / f"{compressed}.npz"
+        atomic_save_npz(path, compressed=compressed, **arrays)
+        with zipfile.ZipFile(path) as z:
+            assert {i.compress_type for i in z.infolist()} == {kind}
+        with np.load(path) as back:
+            for name, arr in arrays.items():
+                np.testing.assert_array_equal(back[name], arr)
+    assert (tmp_path / "True.npz").read_bytes() == npz_bytes(arrays)

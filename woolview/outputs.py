@@ -44,7 +44,7 @@ import numpy as np
 from .core.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text, json_bytes
 from .core.errors import IncompleteResultError, OutputError
 from .core.types import ImagePair
-from .io.encode import npz_bytes, png_bytes
+from .core.encode import npz_bytes, png_bytes
 from .io.images import save_image
 from .refine.confidence import (
     LOW_CONFIDENCE,
@@ -281,8 +281,8 @@ def save_result(
             line_confidence=line_conf, low_confidence=LOW_CONFIDENCE))
 
     # The arrays are compressed and the pictures drawn and encoded on two threads
-    # (OpenCV, NumPy and ISA-L let go of the GIL), the longest first: the files are
-    # the same as one by one. Each file's fingerprint is taken from the bytes written.
+    # (OpenCV, NumPy and ISA-L let go of the GIL): the files are the same as one by
+    # one. Each file's fingerprint is taken from the bytes written.
     jobs = {
         "registration": lambda: _registration_npz_bytes(result),
         "matches": lambda: png_bytes(draw_matches(

@@ -60,9 +60,17 @@ def json_bytes(obj: Any) -> bytes:
 
 
 def atomic_save_npz(path: str | Path, compressed: bool = True, **arrays: np.ndarray) -> None:
-    buf = io.BytesIO()
-    (np.savez_compressed if compressed else np.savez)(buf, **arrays)
-    atomic_write_bytes(path, buf.getvalue())
+    """``arrays`` as an ``.npz`` written atomically: deflated by ISA-L
+    (:func:`woolview.core.encode.npz_bytes`), or stored as :func:`numpy.savez` does."""
+    if compressed:
+        from .encode import npz_bytes  # isal: loaded by the writers that compress
+
+        data = npz_bytes(arrays)
+    else:
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        data = buf.getvalue()
+    atomic_write_bytes(path, data)
 
 
 def _json_default(obj: Any) -> Any:

@@ -322,7 +322,7 @@ def pair_from_arrays(before: np.ndarray, after: np.ndarray, name: str = "pair") 
 def save_image(path: str | Path, image: np.ndarray) -> None:
     """Write an RGB (or grey) uint8 image atomically; the format follows the suffix."""
     from ..core.atomic import atomic_write_bytes
-    from .encode import png_bytes
+    from ..core.encode import png_bytes
 
     path = Path(path)
     arr = np.asarray(image)

@@ -30,7 +30,7 @@ from ..core.atomic import (
 )
 from ..core.errors import ConfigError
 from ..core.progress import CancelArg, ProgressCallback, check_cancel, report
-from ..io.encode import png_bytes
+from ..core.encode import png_bytes
 from .body import DEFAULT_MM_PER_PX, Body, DirectionMethod, build_body
 from .material import (
     MaterialParams,
