@@ -19,6 +19,11 @@ before any timing. ``--baseline-python`` runs the baseline with another interpre
 times one tree under two environments). "now" is this checkout's working tree as it is, uncommitted
 edits included.
 
+Each process's CPU seconds (user + system of all its threads, from
+``getrusage(RUSAGE_CHILDREN)``) are printed beside its wall time: the work done,
+where the wall time also shows how well the two cores were kept busy. (On a shared
+VM both stretch alike when another tenant is busy.)
+
 Also printed: ``register()``'s own stage seconds (``report.json``, median of the
 timed runs) and whether the last run's ``registration.npz`` arrays and skirting line
 equal the baseline's. Timings are printed, never asserted.
@@ -29,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -69,19 +75,27 @@ def _imported_from(tree: Path, cwd: Path, python: str) -> str:
     return f"{out} ({python}: {versions})"
 
 
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def _run_once(tree: Path, python: str, cwd: Path, before: Path, after: Path, preset: str,
-              out: Path) -> tuple[float, dict]:
-    """Seconds of one whole ``woolview register`` process, and its report.json."""
+              out: Path) -> tuple[float, float, dict]:
+    """Wall seconds and CPU seconds (user + system, all threads) of one whole
+    ``woolview register`` process, and its report.json."""
     cmd = [python, "-m", "woolview.cli", "register", str(before), str(after),
            "-o", str(out), "--preset", preset, "-q"]
+    cpu0 = _children_cpu()
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=_env(tree), cwd=cwd, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
+    cpu = _children_cpu() - cpu0
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} (PYTHONPATH={tree}) failed with exit code "
                          f"{proc.returncode}:\n{proc.stderr[-2000:]}")
     report = json.loads((out / "report.json").read_text(encoding="utf-8"))
-    return seconds, report
+    return seconds, cpu, report
 
 
 def _same_results(a: Path, b: Path) -> str:
@@ -148,13 +162,15 @@ def main() -> None:
         print()
 
         seconds: dict[tuple[str, str], list[float]] = {}
+        cpu: dict[tuple[str, str], list[float]] = {}
         stages: dict[tuple[str, str], dict[str, list[float]]] = {}
         same: dict[str, str] = {}
         n = 0
         for preset in presets:
             for name, tree in trees.items():
                 n += 1
-                t, _ = _run_once(tree, pythons[name], cwd, before, after, preset, tmp / f"out{n}")
+                t, _, _ = _run_once(tree, pythons[name], cwd, before, after, preset,
+                                    tmp / f"out{n}")
                 print(f"{preset:<7} {name:<9} warm-up {t:6.2f} s", flush=True)
                 shutil.rmtree(tmp / f"out{n}")
             last: dict[str, Path] = {}
@@ -162,13 +178,16 @@ def main() -> None:
                 for name, tree in trees.items():
                     n += 1
                     out = tmp / f"out{n}"
-                    t, report = _run_once(tree, pythons[name], cwd, before, after, preset, out)
+                    t, c, report = _run_once(tree, pythons[name], cwd, before, after, preset,
+                                             out)
                     seconds.setdefault((preset, name), []).append(t)
+                    cpu.setdefault((preset, name), []).append(c)
                     st = stages.setdefault((preset, name), {})
                     for k, v in report["seconds"].items():
                         st.setdefault(k, []).append(v)
                     st.setdefault("register()", []).append(report["total_seconds"])
-                    print(f"{preset:<7} {name:<9} run {i + 1}  {t:6.2f} s", flush=True)
+                    print(f"{preset:<7} {name:<9} run {i + 1}  {t:6.2f} s  ({c:.2f} s CPU)",
+                          flush=True)
                     if name in last:
                         shutil.rmtree(last[name])
                     last[name] = out
@@ -187,23 +206,28 @@ def main() -> None:
                 print(f"  {preset:<7} {text}")
 
         print("\nwhole `woolview register` process, seconds (median of "
-              f"{args.runs}; min-max):\n")
+              f"{args.runs}; min-max), and its CPU seconds (user + system of all its "
+              "threads, median):\n")
         if worktree is not None:
-            print("| preset | baseline s | now s | speed-up |")
-            print("| --- | --- | --- | --- |")
+            print("| preset | baseline s | now s | speed-up | baseline CPU s | now CPU s |")
+            print("| --- | --- | --- | --- | --- | --- |")
         else:
-            print("| preset | now s |")
-            print("| --- | --- |")
+            print("| preset | now s | now CPU s |")
+            print("| --- | --- | --- |")
+
+        def cell(values: list[float]) -> str:
+            return f"{statistics.median(values):.2f} ({min(values):.2f}-{max(values):.2f})"
+
         for preset in presets:
-            now = seconds[(preset, "now")]
-            cell_now = f"{statistics.median(now):.2f} ({min(now):.2f}-{max(now):.2f})"
+            now, cpu_now = seconds[(preset, "now")], statistics.median(cpu[(preset, "now")])
             if worktree is None:
-                print(f"| {preset} | {cell_now} |")
+                print(f"| {preset} | {cell(now)} | {cpu_now:.2f} |")
                 continue
             base = seconds[(preset, "baseline")]
-            cell_base = f"{statistics.median(base):.2f} ({min(base):.2f}-{max(base):.2f})"
+            cpu_base = statistics.median(cpu[(preset, "baseline")])
             speed = statistics.median(base) / statistics.median(now)
-            print(f"| {preset} | {cell_base} | {cell_now} | {speed:.2f}x |")
+            print(f"| {preset} | {cell(base)} | {cell(now)} | {speed:.2f}x | {cpu_base:.2f} | "
+                  f"{cpu_now:.2f} |")
     finally:
         if worktree is not None and worktree.exists():
             done = subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
