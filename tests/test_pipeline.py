@@ -236,6 +236,24 @@ def test_a_sparse_registration_never_loads_numba():
     assert fresh_python(code) == ["False", "True"]
 
 
+def test_a_sparse_registration_never_loads_scipy_interpolate():
+    """The spline blend solves its local splines itself (woolview.deform.local_tps), so
+    ``scipy.interpolate`` and the ``scipy.optimize`` it imports (about 0.15 s of a core
+    in a fresh process) stay unloaded, though the blend runs."""
+    code = (
+        "import sys\n"
+        "from woolview.core.config import preset\n"
+        "from woolview.pipeline import preload, register\n"
+        "from woolview.synthetic import make_sample_pair\n"
+        "pair = make_sample_pair(0)\n"
+        "preload(preset('sparse'))\n"
+        "r = register(pair.image_pair(), preset('sparse'))\n"
+        "print(type(r.deformation).__name__, r.deformation.notes['nodes'] > 0)\n"
+        "print(sorted(m for m in ('scipy.interpolate', 'scipy.optimize') if m in sys.modules))\n"
+    )
+    assert fresh_python(code) == ["SplineBlend", "True", "[]"]
+
+
 def test_the_dense_loops_preloaded_are_the_ones_a_dense_registration_calls():
     """``woolview.dense._kernels.load_kernels`` calls each compiled loop with the argument
     types the dense stage passes: a registration afterwards adds no specialisation (one

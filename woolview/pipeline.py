@@ -283,8 +283,5 @@ def preload(config: RegistrationConfig) -> None:
             load_kernels()
         from . import fitting  # noqa: F401
         from .refine import confidence  # noqa: F401
-
-        if config.deform.unsure_spline:
-            import scipy.interpolate  # noqa: F401  (the spline blend's)
     except Exception:
         pass

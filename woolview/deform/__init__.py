@@ -4,7 +4,8 @@ The modules that need SciPy are imported on first use: ARAP and its mesh
 (:mod:`.arap`, :mod:`.mesh`, scipy.sparse and scipy.ndimage), thin-plate splines
 (:mod:`.tps`, scipy.interpolate, ~0.07 s to import alone) and Embedded Deformation
 (:mod:`.embedded`), so that the fit's support terms (:mod:`.support`) and the other
-light parts can be imported while another thread loads SciPy.
+light parts can be imported while another thread loads SciPy. The spline blend's local
+thin-plate splines (:mod:`.local_tps`) need only ``scipy.spatial``.
 """
 
 from __future__ import annotations

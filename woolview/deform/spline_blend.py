@@ -6,7 +6,8 @@ correspondences do not hold: the gaps between matches near the tear, and stretch
 where the matches disagree with the fitted cells (wool that stretched, bunched or
 slid further than its neighbours). There the correspondences' own trend says more:
 a thin-plate spline through the nearest :data:`NEIGHBOURS` of them (one per
-:data:`THIN_PX` cell) carries their stretch on instead of stopping it.
+:data:`THIN_PX` cell; :func:`~woolview.deform.local_tps.local_thin_plate_spline`)
+carries their stretch on instead of stopping it.
 
 The blend weight is ``1 - c / LOW`` for a fit confidence ``c`` below ``LOW``
 (:data:`~woolview.deform.support.LOW_CONFIDENCE`: support times agreement, times the
@@ -33,6 +34,7 @@ import cv2
 import numpy as np
 
 from .base import Deformation
+from .local_tps import local_thin_plate_spline
 from .support import CELL_PX, LOW_CONFIDENCE, fit_support, flow_consistency
 
 __all__ = ["NEIGHBOURS", "NODE_PX", "REACH_PX", "THIN_PX", "SplineBlend",
@@ -163,8 +165,6 @@ def blend_spline(model: Deformation, before_xy: np.ndarray, after_xy: np.ndarray
         ``neighbours`` cells hold a correspondence, when the fit is sure everywhere, or
         when the correspondences nearest some unsure place lie on one line.
     """
-    from scipy.interpolate import RBFInterpolator  # ~0.07 s to import: only when used
-
     mask = np.asarray(before_mask, bool)
     h, w = mask.shape
     p = np.asarray(before_xy, np.float64).reshape(-1, 2)
@@ -212,9 +212,7 @@ def blend_spline(model: Deformation, before_xy: np.ndarray, after_xy: np.ndarray
             return SplineBlend(model, correction, node_px, notes)
     at = nodes[use]
     try:
-        spline = RBFInterpolator(p[first], q[first] - p[first], neighbors=neighbours,
-                                 kernel="thin_plate_spline")
-        moved = at + spline(at)
+        moved = at + local_thin_plate_spline(p[first], q[first] - p[first], at, neighbours)
     except np.linalg.LinAlgError:
         # some node's nearest correspondences lie on one line: no plane fits them
         return SplineBlend(model, correction, node_px, {
