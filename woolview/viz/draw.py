@@ -148,6 +148,25 @@ def draw_confidence(before: np.ndarray, confidence: np.ndarray, *,
     return np.where(on[..., None], tinted, cv2.convertScaleAbs(before, alpha=0.35))
 
 
+def _draw_arrows(image: np.ndarray, p: np.ndarray, q: np.ndarray, colour, thick: int,
+                 tip_length: float = 0.25) -> None:
+    """``cv2.arrowedLine`` from each ``p`` to its ``q`` (int32 ``(N, 2)``): the same three
+    lines an arrow, in the same order, given to one ``cv2.polylines`` call instead of
+    3 N line calls. The pixels are ``arrowedLine``'s."""
+    if len(p) == 0:
+        return
+    d = (p - q).astype(np.float64)
+    size = np.hypot(d[:, 0], d[:, 1]) * tip_length
+    angle = np.arctan2(d[:, 1], d[:, 0])
+    segments = np.empty((len(p), 3, 2, 2), np.int32)
+    segments[:, 0, 0], segments[:, 0, 1] = p, q
+    for j, turn in ((1, np.pi / 4), (2, -np.pi / 4)):
+        segments[:, j, 0, 0] = np.rint(q[:, 0] + size * np.cos(angle + turn))
+        segments[:, j, 0, 1] = np.rint(q[:, 1] + size * np.sin(angle + turn))
+        segments[:, j, 1] = q
+    cv2.polylines(image, list(segments.reshape(-1, 2, 2)), False, colour, thick, cv2.LINE_AA)
+
+
 def draw_matches(
     before: np.ndarray,
     after: np.ndarray,
@@ -174,13 +193,12 @@ def draw_matches(
         idx = np.nonzero(sel)[0]
         if len(idx) > max_lines:
             idx = np.sort(rng.choice(idx, max_lines, replace=False))
-        p = np.round(putative.before_xy[idx]).astype(int)
-        q = np.round(putative.after_xy[idx]).astype(int)
-        for a, b in zip(p, q):
-            cv2.arrowedLine(top, tuple(a), tuple(b), colour, thick, cv2.LINE_AA, tipLength=0.25)
+        p = np.round(putative.before_xy[idx]).astype(np.int32)
+        q = np.round(putative.after_xy[idx]).astype(np.int32)
+        _draw_arrows(top, p, q, colour, thick)
         if colour[1] == 255:
-            for b in q:
-                cv2.circle(bottom, tuple(b), thick + 1, colour, -1, cv2.LINE_AA)
+            for b in q.tolist():
+                cv2.circle(bottom, b, thick + 1, colour, -1, cv2.LINE_AA)
     canvas = np.concatenate([top, np.full((4, w, 3), 255, np.uint8), bottom], axis=0)
     label = f"putative {len(putative)}  kept {int(kept.sum())}  rejected {int((~kept).sum())}"
     size = max(0.6, w / 2000)
