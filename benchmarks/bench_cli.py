@@ -19,6 +19,11 @@ before any timing. ``--baseline-python`` runs the baseline with another interpre
 times one tree under two environments). "now" is this checkout's working tree as it is, uncommitted
 edits included.
 
+The paired saving is the median over the runs of each baseline run's seconds minus
+those of the run of this checkout right after it, with how many of those pairs this
+checkout won: a slow spell of a shared VM shifts both runs of a pair alike, so it is
+steadier than the difference of the two medians.
+
 Each process's CPU seconds (user + system of all its threads, from
 ``getrusage(RUSAGE_CHILDREN)``) are printed beside its wall time: the work done,
 where the wall time also shows how well the two cores were kept busy. (On a shared
@@ -209,8 +214,9 @@ def main() -> None:
               f"{args.runs}; min-max), and its CPU seconds (user + system of all its "
               "threads, median):\n")
         if worktree is not None:
-            print("| preset | baseline s | now s | speed-up | baseline CPU s | now CPU s |")
-            print("| --- | --- | --- | --- | --- | --- |")
+            print("| preset | baseline s | now s | speed-up | paired saving s | baseline CPU s "
+                  "| now CPU s |")
+            print("| --- | --- | --- | --- | --- | --- | --- |")
         else:
             print("| preset | now s | now CPU s |")
             print("| --- | --- | --- |")
@@ -226,8 +232,11 @@ def main() -> None:
             base = seconds[(preset, "baseline")]
             cpu_base = statistics.median(cpu[(preset, "baseline")])
             speed = statistics.median(base) / statistics.median(now)
-            print(f"| {preset} | {cell(base)} | {cell(now)} | {speed:.2f}x | {cpu_base:.2f} | "
-                  f"{cpu_now:.2f} |")
+            saved = [b - n for b, n in zip(base, now)]
+            wins = sum(d > 0 for d in saved)
+            print(f"| {preset} | {cell(base)} | {cell(now)} | {speed:.2f}x | "
+                  f"{statistics.median(saved):+.2f} ({wins}/{len(saved)} faster) | "
+                  f"{cpu_base:.2f} | {cpu_now:.2f} |")
     finally:
         if worktree is not None and worktree.exists():
             done = subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",

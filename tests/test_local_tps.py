@@ -83,3 +83,10 @@ def test_bad_input():
     with pytest.raises(ValueError, match="10 points but 9 values"):
         local_thin_plate_spline(p, v[:9], p, 5)
     assert local_thin_plate_spline(p, v, np.zeros((0, 2)), 5).shape == (0, 2)
+    inf_point = p.copy()
+    inf_point[3, 0] = np.inf
+    nan_value = v.copy()
+    nan_value[2, 1] = np.nan
+    for bad in ((p, v, [[np.nan, 1.0]]), (inf_point, v, p), (p, nan_value, p)):
+        with pytest.raises(ValueError, match="finite"):
+            local_thin_plate_spline(*bad, 5)

@@ -61,7 +61,8 @@ def local_thin_plate_spline(points: np.ndarray, values: np.ndarray, at: np.ndarr
     numpy.linalg.LinAlgError
         Some neighbourhood's system is singular (its points lie on one line).
     ValueError
-        Fewer than 3 neighbours or data points, or mismatched shapes.
+        Fewer than 3 neighbours or data points, mismatched shapes, or a value that is
+        not finite.
     """
     # KDTree, not cKDTree: where several points tie for the k-th nearest, the two
     # pick differently, and a spline with another neighbour is another spline
@@ -73,6 +74,8 @@ def local_thin_plate_spline(points: np.ndarray, values: np.ndarray, at: np.ndarr
     x = np.asarray(at, np.float64).reshape(-1, 2)
     if len(d) != len(y):
         raise ValueError(f"{len(y)} points but {len(d)} values")
+    if not (np.isfinite(y).all() and np.isfinite(d).all() and np.isfinite(x).all()):
+        raise ValueError("a local thin-plate spline needs finite points, values and queries")
     k = min(int(neighbours), len(y))
     if k < 3:
         raise ValueError(f"a local thin-plate spline needs at least 3 points, got {k}")
