@@ -217,29 +217,13 @@ def test_pipeline_imports_only_the_first_stages_and_names_the_fit_stages():
     assert fresh_python(code) == ["[]"]
 
 
-def test_a_sparse_registration_never_loads_numba():
+def test_a_sparse_registration_loads_neither_numba_nor_scipy_interpolate():
     """The ARAP filter is plain Python and NumPy: a ``sparse`` registration (and the
     command's helper thread, :func:`woolview.pipeline.preload`) leaves numba unloaded,
-    which costs a fresh process about 0.45 s of a core; ``dense`` preloads its loops."""
-    code = (
-        "import sys\n"
-        "from woolview.core.config import preset\n"
-        "from woolview.pipeline import preload, register\n"
-        "from woolview.synthetic import make_sample_pair\n"
-        "pair = make_sample_pair(0)\n"
-        "preload(preset('sparse'))\n"
-        "register(pair.image_pair(), preset('sparse'))\n"
-        "print('numba' in sys.modules)\n"
-        "preload(preset('dense'))\n"
-        "print('numba' in sys.modules)\n"
-    )
-    assert fresh_python(code) == ["False", "True"]
-
-
-def test_a_sparse_registration_never_loads_scipy_interpolate():
-    """The spline blend solves its local splines itself (woolview.deform.local_tps), so
-    ``scipy.interpolate`` and the ``scipy.optimize`` it imports (about 0.15 s of a core
-    in a fresh process) stay unloaded, though the blend runs."""
+    which costs a fresh process about 0.45 s of a core; ``dense`` preloads its loops.
+    The spline blend solves its local splines itself (woolview.deform.local_tps), so
+    ``scipy.interpolate`` and the ``scipy.optimize`` it imports (0.12-0.15 s of a core)
+    stay unloaded, though the blend runs."""
     code = (
         "import sys\n"
         "from woolview.core.config import preset\n"
@@ -249,9 +233,12 @@ def test_a_sparse_registration_never_loads_scipy_interpolate():
         "preload(preset('sparse'))\n"
         "r = register(pair.image_pair(), preset('sparse'))\n"
         "print(type(r.deformation).__name__, r.deformation.notes['nodes'] > 0)\n"
-        "print(sorted(m for m in ('scipy.interpolate', 'scipy.optimize') if m in sys.modules))\n"
+        "print(sorted(m for m in ('numba', 'scipy.interpolate', 'scipy.optimize') "
+        "if m in sys.modules))\n"
+        "preload(preset('dense'))\n"
+        "print('numba' in sys.modules)\n"
     )
-    assert fresh_python(code) == ["SplineBlend", "True", "[]"]
+    assert fresh_python(code) == ["SplineBlend", "True", "[]", "True"]
 
 
 def test_the_dense_loops_preloaded_are_the_ones_a_dense_registration_calls():
