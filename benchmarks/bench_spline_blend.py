@@ -61,12 +61,12 @@ def _blend_inputs(pair, config):
 
     fitting.blend_spline = spy
     try:
-        result = register(pair, config)
+        register(pair, config)
     finally:
         fitting.blend_spline = original
     if not seen:
         raise SystemExit(f"{pair.name}: the {config.preset} fit made no spline blend")
-    return result, seen[-1]
+    return seen[-1]
 
 
 def main() -> None:
@@ -88,7 +88,7 @@ def main() -> None:
             raise SystemExit(f"no pair {name}; the dataset has {', '.join(by_name)}")
         pair = by_name[name].load()
         for preset_name in [s.strip() for s in args.presets.split(",") if s.strip()]:
-            result, (model, p, q, mask, kwargs) = _blend_inputs(pair, preset(preset_name))
+            model, p, q, mask, kwargs = _blend_inputs(pair, preset(preset_name))
             counted = {}
 
             def counting(points, values, at, neighbours, _counted=counted):
@@ -102,8 +102,9 @@ def main() -> None:
             times = {"scipy": [], "batched": []}
             out = {}
             with one_blas_thread():
-                spline_blend.local_thin_plate_spline = counting
-                blend_spline(model, p, q, mask, **kwargs)
+                for warm_up in (counting, _scipy_spline):  # SciPy's import not timed
+                    spline_blend.local_thin_plate_spline = warm_up
+                    blend_spline(model, p, q, mask, **kwargs)
                 for _ in range(args.runs):
                     for label, spline in (("scipy", _scipy_spline), ("batched", batched)):
                         spline_blend.local_thin_plate_spline = spline
@@ -116,7 +117,6 @@ def main() -> None:
             print(f"| {name} | {preset_name} | {counted.get('points', 0)} | "
                   f"{counted.get('nodes', 0)} | {counted.get('sets', 0)} | {a:.1f} | {b:.1f} | "
                   f"{a / b:.2f}x | {diff:.1e} |", flush=True)
-            del result
 
     costs = []
     for _ in range(3):
