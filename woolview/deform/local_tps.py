@@ -6,7 +6,7 @@ to [-1, 1] per neighbourhood, no smoothing): each query takes the spline through
 ``k`` nearest points. SciPy builds and solves one ``(k + 3)``-square system per
 distinct neighbourhood in a Python loop; here the systems are stacked and solved by
 one batched LAPACK call per chunk (chunks on two threads), and every query is
-evaluated in one pass: the whole spline blend 1.0-1.8x faster on the shared pairs
+evaluated in one pass: the whole spline blend up to 1.5x faster on the shared pairs
 (``benchmarks/bench_spline_blend.py``). It also spares a registration importing
 ``scipy.interpolate`` and the ``scipy.optimize`` beneath it (about 0.12 s of a core).
 """
