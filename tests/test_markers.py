@@ -186,6 +186,76 @@ def test_clean_image_of_another_scene_falls_back_to_colour() -> None:
     assert np.all(dist < 0.5)
 
 
+def _ellipse(img: np.ndarray, xy: np.ndarray, axes: tuple[float, float], angle: float,
+             rgb: tuple[int, int, int]) -> None:
+    """Anti-aliased filled ellipse (a head seen edge-on), ``angle`` in degrees."""
+    ss, r = 8, max(axes)
+    x0, y0 = int(np.floor(xy[0] - r - 2)), int(np.floor(xy[1] - r - 2))
+    n = int(2 * r + 5)
+    yy, xx = np.mgrid[0 : n * ss, 0 : n * ss]
+    dx = x0 + (xx + 0.5) / ss - 0.5 - xy[0]
+    dy = y0 + (yy + 0.5) / ss - 0.5 - xy[1]
+    c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
+    u, v = (c * dx + s * dy) / axes[0], (-s * dx + c * dy) / axes[1]
+    cover = (u * u + v * v <= 1).astype(np.float32).reshape(n, ss, n, ss).mean(axis=(1, 3))
+    patch = img[y0 : y0 + n, x0 : x0 + n].astype(np.float32)
+    mixed = patch * (1 - cover[..., None]) + cover[..., None] * np.array(rgb, np.float32)
+    img[y0 : y0 + n, x0 : x0 + n] = np.clip(mixed + 0.5, 0, 255).astype(np.uint8)
+
+
+def test_leaning_heads_are_found_with_a_clean_image() -> None:
+    # a pin leaning where the wool was dragged shows its head edge-on, 3-4 times as
+    # long as wide; with the clean photo its colours are plainly new
+    rng = np.random.default_rng(11)
+    xy = np.array([[80.0 + 120 * i, 100.0 + 200 * j] for j in range(2) for i in range(5)])
+    names = np.array(["red", "green", "blue", "purple", "orange"] * 2)
+    clean = _wool((400, 640), rng, xy)
+    image = clean.copy()
+    for p, c, k in zip(xy, names, range(len(xy))):
+        _ellipse(image, p, (9.0, 2.6), 30.0 * k, HEADS[c])
+    found = detect_markers(image, clean=clean)
+    dist, idx = cKDTree(found.xy).query(xy)
+    assert np.all(dist < 1.5), np.round(dist, 2)
+    assert list(found.colour[idx]) == list(names)
+    assert len(found) == len(xy)
+
+
+def _cloth_edge_scene(seed: int):
+    """Wool on the left, the rig's black cloth from x = 400 on (a tear's bared edge)."""
+    rng = np.random.default_rng(seed)
+    clean = _wool((300, 640), rng, np.array([[392.0, 60.0], [392.0, 150.0], [392.0, 240.0]]))
+    cloth = np.clip(rng.normal(18, 3, (300, 240, 3)), 0, 255).astype(np.uint8)
+    clean[:, 400:] = cloth
+    return clean
+
+
+def test_heads_beside_the_bared_cloth_are_found_and_glints_are_not() -> None:
+    clean = _cloth_edge_scene(12)
+    image = clean.copy()
+    heads = {"red": np.array([392.0, 60.0]), "green": np.array([392.0, 150.0])}
+    for c, p in heads.items():
+        _disc(image, p, 6.5, HEADS[c])
+    # the rig's glints beside the cloth are white, and stay unclaimed there
+    _disc(image, np.array([392.0, 240.0]), 6.5, (255, 255, 245))
+    found = detect_markers(image, clean=clean)
+    assert sorted(found.colour) == ["green", "red"]
+    for c, p in heads.items():
+        assert np.hypot(*(found.xy[found.colour == c][0] - p)) < 1.0
+
+
+def test_relaxed_tests_leave_heads_cut_by_the_border() -> None:
+    rng = np.random.default_rng(13)
+    # edge-on heads lying along the border, half of each outside the photo
+    xy = np.array([[200.0, 398.5], [400.0, 0.5], [0.5, 200.0]])
+    clean = _wool((400, 640), rng, xy)
+    padded = cv2.copyMakeBorder(clean, 20, 20, 20, 20, cv2.BORDER_REFLECT)
+    for p, angle in zip(xy, (0.0, 0.0, 90.0)):
+        _ellipse(padded, p + 20, (9.0, 4.5), angle, HEADS["green"])
+    image = np.ascontiguousarray(padded[20:-20, 20:-20])
+    # a head half outside the photo: its shape and ring say little, its centroid is off
+    assert len(detect_markers(image, clean=clean)) == 0
+
+
 # ---------------------------------------------------------------------------
 # matching
 

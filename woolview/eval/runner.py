@@ -520,7 +520,7 @@ def summary_markdown(evaluation: Evaluation, title: str = "Marker error, pooled 
         "unmarked photos by ~5 px (median): that is the noise floor of these figures (the tables "
         "against the truth on the unmarked photos, where there are any, take it out). Removed P / R: precision / recall of the removed mask at the markers "
         "seen before and not after (a marker the after detection missed counts as removed "
-        "too: on the shared pairs most of them are still there, see "
+        "too: on the shared pairs about half of them are still there, see "
         "benchmarks/removed_markers.py). Matches: median kept correspondences per pair; edge "
         "matches: those within 50 px of the after-fleece edge. Edge markers: scored markers "
         f"whose after position lies within {EDGE_BAND_PX:.0f} px of the after-fleece edge "

@@ -503,19 +503,22 @@ def _novelty(
 def _surround_wool(
     lab: np.ndarray, locus: tuple[np.ndarray, np.ndarray], cx: np.ndarray, cy: np.ndarray,
     r: np.ndarray,
-) -> np.ndarray:
-    """Fraction of a ring around each head that looks like wool.
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fractions of a ring around each head that look like wool, and like the dark
+    background.
 
     Pins are pushed into wool; a blob on the rig bars or the dark background is
-    ringed by grey metal or black instead.
+    ringed by grey metal or black instead. A pin at the fleece's edge (beside the
+    tear, where the skirting bared the cloth) is ringed by wool and black.
     """
-    votes = []
+    wool, dark = [], []
     for rho in (1.8, 2.4):
         px = _ring_samples(lab, cx, cy, rho * np.maximum(r, 3.0) + 2.0, n=24).astype(np.float64)
         L8 = px[..., 0].astype(int)
         d = np.hypot(px[..., 1] - locus[0][L8], px[..., 2] - locus[1][L8])
-        votes.append((L8 >= 30) & (d <= 15))
-    return np.concatenate(votes, axis=1).mean(axis=1)
+        wool.append((L8 >= 30) & (d <= 15))
+        dark.append(L8 < 30)
+    return np.concatenate(wool, axis=1).mean(axis=1), np.concatenate(dark, axis=1).mean(axis=1)
 
 
 def _suppress_neighbours(xy: np.ndarray, r: np.ndarray, strength: np.ndarray) -> np.ndarray:
@@ -700,7 +703,10 @@ def detect_markers(
     The confidence multiplies how well the head's colour fits its class, the
     strength of the evidence, its shape (round, at least ``min_diameter``), how
     much of its surroundings is wool and, with a clean image, how new its colours
-    are (absent from the clean image around it). Without a clean image white
+    are (absent from the clean image around it). With a clean image a coloured
+    (not white or pink) head inside the photo may also be up to 3-4.5 times as long
+    as wide (a leaning pin seen edge-on) and ringed by the dark background for up
+    to half its surroundings (a pin at the fleece's torn edge). Without a clean image white
     heads are rarely found: they look like the wool's own over-exposed highlights.
     On the fleece dataset a run takes about 0.25 s per photograph with a clean
     image and 0.15 s without.
@@ -772,12 +778,26 @@ def detect_markers(
     else:
         new = np.ones(len(colour))
     strength = _ramp(blobs.peak, peak_t, 2.5 * peak_t)
-    shape = np.minimum.reduce([
-        _ramp(blobs.elong, 3.2, 2.2),
-        _ramp(2 * radius, min_diameter - 1.0, min_diameter + 2.0),
-    ])
-    wool_around = _surround_wool(lab, locus, blobs.xy[:, 0], blobs.xy[:, 1], radius)
+    wool_around, dark_around = _surround_wool(lab, locus, blobs.xy[:, 0], blobs.xy[:, 1],
+                                              radius)
     surround = _ramp(wool_around, 0.6, 0.85)
+    elongation = _ramp(blobs.elong, 3.2, 2.2)
+    if clean is not None:
+        # A coloured head that is new against the clean photo may lean (seen edge-on,
+        # as pins do where the handler dragged the wool) and may sit at the fleece's
+        # edge beside the bared cloth. Pale heads keep the strict tests: the rig's
+        # glints are white, often elongated, and lie beside the cloth too. So do
+        # heads cut by the photo's border, whose shape and ring say little.
+        h, w = image.shape[:2]
+        m = radius + 1.0
+        inside = ((blobs.xy[:, 0] >= m) & (blobs.xy[:, 0] <= w - 1 - m)
+                  & (blobs.xy[:, 1] >= m) & (blobs.xy[:, 1] <= h - 1 - m))
+        chromatic = ~np.isin(colour, ("wool", "white", "pink")) & inside
+        elongation = np.where(chromatic, _ramp(blobs.elong, 4.5, 3.0), elongation)
+        at_edge = np.minimum(_ramp(wool_around + dark_around, 0.6, 0.85),
+                             _ramp(wool_around, 0.3, 0.45))
+        surround = np.where(chromatic, np.maximum(surround, at_edge), surround)
+    shape = np.minimum(elongation, _ramp(2 * radius, min_diameter - 1.0, min_diameter + 2.0))
     confidence = np.sqrt(colour_score) * (0.35 + 0.65 * strength) * shape * surround * new
     keep = (colour != "wool") & (confidence > 0)
     keep &= _suppress_neighbours(blobs.xy, radius, np.where(keep, confidence, -1.0))
