@@ -77,19 +77,26 @@ def _wool(shape: tuple[int, int], rng: np.random.Generator, avoid: np.ndarray) -
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
-def _disc(img: np.ndarray, xy: np.ndarray, r: float, rgb: tuple[int, int, int]) -> None:
-    """Anti-aliased filled disc at a sub-pixel centre (pixel centres at integers)."""
-    ss = 8
+def _ellipse(img: np.ndarray, xy: np.ndarray, axes: tuple[float, float], angle: float,
+             rgb: tuple[int, int, int]) -> None:
+    """Anti-aliased filled ellipse (a head seen edge-on), ``angle`` in degrees."""
+    ss, r = 8, max(axes)
     x0, y0 = int(np.floor(xy[0] - r - 2)), int(np.floor(xy[1] - r - 2))
     n = int(2 * r + 5)
     yy, xx = np.mgrid[0 : n * ss, 0 : n * ss]
-    sx = x0 + (xx + 0.5) / ss - 0.5
-    sy = y0 + (yy + 0.5) / ss - 0.5
-    cover = ((sx - xy[0]) ** 2 + (sy - xy[1]) ** 2 <= r * r).astype(np.float32)
-    cover = cover.reshape(n, ss, n, ss).mean(axis=(1, 3))[..., None]
+    dx = x0 + (xx + 0.5) / ss - 0.5 - xy[0]
+    dy = y0 + (yy + 0.5) / ss - 0.5 - xy[1]
+    c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
+    u, v = (c * dx + s * dy) / axes[0], (-s * dx + c * dy) / axes[1]
+    cover = (u * u + v * v <= 1).astype(np.float32).reshape(n, ss, n, ss).mean(axis=(1, 3))
     patch = img[y0 : y0 + n, x0 : x0 + n].astype(np.float32)
-    mixed = patch * (1 - cover) + cover * np.array(rgb, np.float32)
+    mixed = patch * (1 - cover[..., None]) + cover[..., None] * np.array(rgb, np.float32)
     img[y0 : y0 + n, x0 : x0 + n] = np.clip(mixed + 0.5, 0, 255).astype(np.uint8)
+
+
+def _disc(img: np.ndarray, xy: np.ndarray, r: float, rgb: tuple[int, int, int]) -> None:
+    """Anti-aliased filled disc at a sub-pixel centre (pixel centres at integers)."""
+    _ellipse(img, xy, (r, r), 0.0, rgb)
 
 
 def _scene(seed: int, n: int = 24, shape: tuple[int, int] = (400, 640)):
@@ -184,23 +191,6 @@ def test_clean_image_of_another_scene_falls_back_to_colour() -> None:
         found = detect_markers(image, clean=other)
     dist, _ = cKDTree(found.xy).query(xy[colours != "white"])
     assert np.all(dist < 0.5)
-
-
-def _ellipse(img: np.ndarray, xy: np.ndarray, axes: tuple[float, float], angle: float,
-             rgb: tuple[int, int, int]) -> None:
-    """Anti-aliased filled ellipse (a head seen edge-on), ``angle`` in degrees."""
-    ss, r = 8, max(axes)
-    x0, y0 = int(np.floor(xy[0] - r - 2)), int(np.floor(xy[1] - r - 2))
-    n = int(2 * r + 5)
-    yy, xx = np.mgrid[0 : n * ss, 0 : n * ss]
-    dx = x0 + (xx + 0.5) / ss - 0.5 - xy[0]
-    dy = y0 + (yy + 0.5) / ss - 0.5 - xy[1]
-    c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
-    u, v = (c * dx + s * dy) / axes[0], (-s * dx + c * dy) / axes[1]
-    cover = (u * u + v * v <= 1).astype(np.float32).reshape(n, ss, n, ss).mean(axis=(1, 3))
-    patch = img[y0 : y0 + n, x0 : x0 + n].astype(np.float32)
-    mixed = patch * (1 - cover[..., None]) + cover[..., None] * np.array(rgb, np.float32)
-    img[y0 : y0 + n, x0 : x0 + n] = np.clip(mixed + 0.5, 0, 255).astype(np.uint8)
 
 
 def test_leaning_heads_are_found_with_a_clean_image() -> None:
