@@ -792,11 +792,11 @@ def detect_markers(
         m = radius + 1.0
         inside = ((blobs.xy[:, 0] >= m) & (blobs.xy[:, 0] <= w - 1 - m)
                   & (blobs.xy[:, 1] >= m) & (blobs.xy[:, 1] <= h - 1 - m))
-        chromatic = ~np.isin(colour, ("wool", "white", "pink")) & inside
-        elongation = np.where(chromatic, _ramp(blobs.elong, 4.5, 3.0), elongation)
+        looser = ~np.isin(colour, ("wool", "white", "pink")) & inside
+        elongation = np.where(looser, _ramp(blobs.elong, 4.5, 3.0), elongation)
         at_edge = np.minimum(_ramp(wool_around + dark_around, 0.6, 0.85),
                              _ramp(wool_around, 0.3, 0.45))
-        surround = np.where(chromatic, np.maximum(surround, at_edge), surround)
+        surround = np.where(looser, np.maximum(surround, at_edge), surround)
     shape = np.minimum(elongation, _ramp(2 * radius, min_diameter - 1.0, min_diameter + 2.0))
     confidence = np.sqrt(colour_score) * (0.35 + 0.65 * strength) * shape * surround * new
     keep = (colour != "wool") & (confidence > 0)
