@@ -16,6 +16,20 @@ def test_presets_name_the_thesis_variants():
     assert set(PRESETS) >= {"rigid", "sparse"}
 
 
+def test_the_flow_preset_is_sparse_with_one_refinement_pass():
+    flow, sparse = preset("flow"), preset("sparse")
+    assert flow.refine and not sparse.refine and flow.flow.passes == 1
+    assert not flow.densify and not flow.simulate
+    assert flow.model_dump(exclude={"preset", "refine"}) == sparse.model_dump(
+        exclude={"preset", "refine"})
+
+
+def test_every_preset_has_its_help_in_the_app():
+    from woolview.app.help_texts import PRESET_HELP
+
+    assert set(PRESET_HELP) == set(PRESETS)
+
+
 def test_overrides():
     cfg = preset("sparse", deform__method="ed", features__detector="kaze")
     assert cfg.deform.method == "ed" and cfg.features.detector == "kaze"

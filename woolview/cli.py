@@ -219,7 +219,7 @@ def register(
     after: Path = typer.Argument(..., help="photo after skirting"),
     out: Path = typer.Option(..., "-o", "--out", help="output folder"),
     preset_name: Optional[str] = typer.Option(
-        None, "--preset", help="rigid | sparse | dense (default: sparse, or the --config "
+        None, "--preset", help="rigid | sparse | flow | dense (default: sparse, or the --config "
         "file's preset)"),
     detector: Optional[str] = typer.Option(None, help="sift | kaze | akaze | orb | brisk"),
     filter_: Optional[str] = typer.Option(None, "--filter", help="arap | ransac | none"),
@@ -278,7 +278,7 @@ def summary_line(name: str, summary: dict) -> str:
 @_guarded
 def demo(
     out: Path = typer.Option(Path("woolview-demo"), "-o", "--out", help="output folder"),
-    preset_name: str = typer.Option("sparse", "--preset", help="rigid | sparse"),
+    preset_name: str = typer.Option("sparse", "--preset", help="rigid | sparse | flow"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bars"),
 ) -> None:
     """Run the main job on the bundled sample pair and compare it with its ground truth."""
@@ -744,7 +744,7 @@ def batch(
         "photo paths"),
     out: Path = typer.Option(..., "-o", "--out", help="output folder (a folder per pair)"),
     preset_name: Optional[str] = typer.Option(
-        None, "--preset", help="rigid | sparse | dense (default: sparse, or the --config "
+        None, "--preset", help="rigid | sparse | flow | dense (default: sparse, or the --config "
         "file's preset)"),
     config_file: Optional[Path] = typer.Option(None, "--config", help="configuration JSON"),
     workers: Optional[int] = typer.Option(

@@ -8,6 +8,9 @@ PRESET_HELP: dict[str, str] = {
              "fleece. The baseline: fast, but wool that stretched or tore is mapped wrongly.",
     "sparse": "sparse (thesis ch. 3): SIFT features, the ARAP rigidity filter and an "
               "as-rigid-as-possible mesh deformation. The default.",
+    "flow": "flow: sparse, plus an optical flow between the before photo and the warped "
+            "after photo on the kept wool, which adds correspondences for the last "
+            "pixels. A little slower than sparse, closer on moved wool.",
     "dense": "dense (thesis ch. 4): sparse, plus more correspondences grown from the "
              "sparse ones near the skirting edge by a trained classifier. Slower, "
              "finer near the edge.",

@@ -350,6 +350,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         "deform.method": "arap",
         "deform.unsure_spline": True,
     },
+    "flow": {
+        "filter.method": "arap",
+        "filter.k": 5,
+        "filter.pruned_rounds": 1,
+        "deform.method": "arap",
+        "deform.unsure_spline": True,
+        "refine": True,
+    },
     "dense": {
         "filter.method": "arap",
         "deform.method": "arap",
@@ -367,12 +375,13 @@ PRESETS: dict[str, dict[str, Any]] = {
         "refine": True,
     },
 }
-"""Named thesis variants: ``rigid`` = SIFT + RANSAC + affine; ``sparse`` = SIFT +
+"""Named variants (the thesis's, and ``flow``): ``rigid`` = SIFT + RANSAC + affine; ``sparse`` = SIFT +
 ARAP filter + ARAP deformation (chapter 3 with the section 4.6 deformation), the filter
-judging each match by its 5 nearest matches (8 elsewhere) and run once more over the
+judging each match by its 5 nearest matches (8 in ``dense`` and ``physics``) and run once more over the
 matches it pruned (:func:`woolview.filtering.refilter_pruned`),
 and where the fit is unsure the map follows a local spline through the matches
-(:mod:`woolview.deform.spline_blend`; in ``dense`` and ``physics`` too);
+(:mod:`woolview.deform.spline_blend`; in ``flow``, ``dense`` and ``physics`` too);
+``flow`` = ``sparse`` + the photometric refinement in one pass (:class:`RefineConfig`);
 ``dense`` = SIFT + ARAP filter (one round) + ARAP deformation + the sparse-to-dense
 growth of chapter 4 + the photometric refinement in two passes (:class:`RefineConfig`);
 ``physics`` =
