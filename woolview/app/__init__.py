@@ -25,7 +25,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("inputs", nargs="*", type=Path,
                    help="a pair folder, the before and the after photo, or a .woolview project")
     p.add_argument("--run", action="store_true", help="register the pair right after opening it")
-    p.add_argument("--preset", default=None, help="run settings preset (sparse, rigid)")
+    from ..core.config import PRESETS
+
+    p.add_argument("--preset", default=None,
+                   help=f"run settings preset ({', '.join(PRESETS)})")
     p.add_argument("--sample", action="store_true", help="open the bundled sample pair")
     return p
 

@@ -48,7 +48,8 @@ PRESET_BOX_HELP = ("Preset: a named set of stage settings (thesis variants). Cho
 LAYER_HELP: dict[str, str] = {
     "putative": "Putative: ratio-test matches the outlier filter rejected (hidden by default)",
     "kept": "Kept: sparse matches the filter kept; they pull the deformation (handles)",
-    "dense": "Dense: correspondences the dense stage grew near the edge",
+    "dense": "Dense: correspondences the dense stage grew near the edge, and those the "
+             "optical-flow refinement added on kept wool (the flow and dense presets)",
     "physics": "Physics: correspondences from the pull simulation",
     "manual": "Manual: correspondences you added (A)",
     "markers": "Markers: ○ a marker seen in both photos (paired before ↔ after), "
