@@ -223,3 +223,9 @@ def test_register_says_how_much_of_the_line_is_unsure():
     assert summary_line("p", summary) == (
         "p: 90/100 matches kept + 7 dense, 10.0% of the fleece removed, skirting line 512 px, "
         "2.50 s")
+    # the dense stage's and the refinement's correspondences, each named
+    summary["stages"] = {"dense": {"accepted": 3}, "refine": {"matches": 4}}
+    assert summary_line("p", summary).startswith("p: 90/100 matches kept + 3 grown + 4 from the "
+                                                 "flow, 10.0% of the fleece removed")
+    summary["stages"] = {"refine": {"matches": 7}}
+    assert summary_line("p", summary).startswith("p: 90/100 matches kept + 7 from the flow, ")

@@ -262,10 +262,18 @@ def register(
 
 def summary_line(name: str, summary: dict) -> str:
     """The one line ``register`` prints about a result (``RegistrationResult.summary()``):
-    matches, removed share, the skirting line and how much of it is unsure, seconds."""
+    matches (those the dense stage grew and the refinement's flow added apart), removed
+    share, the skirting line and how much of it is unsure, seconds."""
     c = summary["counts"]
-    dense = f" + {c['dense_matches']} dense" if c.get("dense_matches") else ""
-    unsure = (summary.get("stages", {}).get("confidence") or {}).get("skirting_line_low_fraction")
+    stages = summary.get("stages", {})
+    grown = (stages.get("dense") or {}).get("accepted")
+    flow = (stages.get("refine") or {}).get("matches")
+    if grown is None and flow is None:
+        added = [f"{c['dense_matches']} dense"] if c.get("dense_matches") else []
+    else:
+        added = [f"{n} {what}" for n, what in ((grown, "grown"), (flow, "from the flow")) if n]
+    dense = "".join(f" + {a}" for a in added)
+    unsure = (stages.get("confidence") or {}).get("skirting_line_low_fraction")
     doubt = (f" ({100 * unsure:.0f}% of it unsure: dashed in overlay.png)"
              if isinstance(unsure, float) and unsure > 0 else "")
     return (f"{name}: {c['kept_matches']}/{c['putative_matches']} matches kept{dense}, "
