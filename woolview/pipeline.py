@@ -86,7 +86,8 @@ def filter_matches(putative: Matches, config: RegistrationConfig, *,
         progress=progress, cancel=cancel,
     )
     return refilter_pruned(putative.before_xy, putative.after_xy, result.inliers, k=fc.k,
-                           tau=fc.tau, rounds=fc.pruned_rounds, cancel=cancel)
+                           tau=fc.tau, rounds=fc.pruned_rounds, reach=fc.pruned_reach,
+                           cancel=cancel)
 
 
 def register(

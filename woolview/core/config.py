@@ -74,6 +74,11 @@ class FilterConfig(_Stage):
     pruned_rounds: int = Field(
         0, ge=0, le=8, description="ARAP filter: times the pruned matches are filtered again "
         "on their own and the survivors kept (a flap that slid as a whole; 0: off)")
+    pruned_reach: float = Field(
+        24.0, ge=0.0, le=1e6, description="ARAP filter: the pruned rounds judge a pruned "
+        "match only when its k nearest pruned matches lie within this many times the median "
+        "distance from a match to its k-th nearest match (a few wrong matches scattered over "
+        "the fleece are no group; 0: at any distance)")
     ransac_model: Literal["affine", "similarity"] = "affine"
     ransac_threshold: float = Field(8.0, gt=0.0, description="RANSAC reprojection px")
     min_matches: int = Field(10, ge=3, le=INT32_MAX, description="fewer kept matches is an error")

@@ -6,11 +6,20 @@ around it that stayed, breaks the rigidity of every graph edge to that wool, and
 filter prunes it whole. Filtering the pruned matches again, on their own, keeps those
 that are rigid among themselves; they are taken back. On fleece03/01, where a flap slid
 90-150 px, 29 of the 62 pruned matches come back, among them the flap's.
+
+A group needs its members near one another. Where the first round pruned only a handful
+of matches scattered over the fleece, their nearest pruned matches lie many hundred
+pixels away, and over such lengths almost any set of motions passes for rigid: on
+generated pairs at the rig's 2464 x 1028 a second round took back 8-10 of 10-19 pruned
+matches, among them wrong ones in removed wool that then kept a part of it. So a pruned
+match is judged again only when its ``k`` nearest pruned matches lie within ``reach``
+times the median distance from a match to its ``k``-th nearest match.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..core.errors import TooFewMatchesError
 from ..core.progress import CancelArg
@@ -27,6 +36,7 @@ def refilter_pruned(
     k: int,
     tau: float,
     rounds: int = 1,
+    reach: float = 24.0,
     cancel: CancelArg = None,
 ) -> np.ndarray:
     """``inliers`` with the pruned matches that a filter of the pruned alone keeps.
@@ -43,6 +53,11 @@ def refilter_pruned(
         Times the matches still pruned are filtered again (0: ``inliers`` as given).
         A round that keeps nothing, or leaves fewer than ``k + 1`` distinct pruned
         positions, ends them.
+    reach : float
+        A pruned match is judged again only when its ``k``-th nearest pruned match (in
+        the before photo) lies within ``reach`` times the median distance from a match
+        to its ``k``-th nearest match; 0 judges every pruned match. The default is
+        ``FilterConfig.pruned_reach``'s.
     cancel : CancelToken or callable, optional
 
     Returns
@@ -56,10 +71,17 @@ def refilter_pruned(
     if out.shape != (len(b),) or a.shape != b.shape:
         raise ValueError(f"before_xy {b.shape}, after_xy {a.shape} and inliers {out.shape} "
                          "must describe the same matches")
+    limit = np.inf
+    if reach > 0 and rounds > 0 and len(b) > k:
+        limit = reach * float(np.median(cKDTree(b).query(b, k=k + 1)[0][:, k]))
     for _ in range(rounds):
         rest = np.nonzero(~out)[0]
         if len(rest) < k + 1:
             break
+        if np.isfinite(limit):
+            rest = rest[cKDTree(b[rest]).query(b[rest], k=k + 1)[0][:, k] <= limit]
+            if len(rest) < k + 1:
+                break
         try:
             again = arap_filter(b[rest], a[rest], k=k, tau=tau, cancel=cancel)
         except TooFewMatchesError:  # too few distinct positions among the pruned
