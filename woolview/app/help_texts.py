@@ -43,8 +43,9 @@ DEFORM_HELP: dict[str, str] = {
 SPACING_HELP = ("Mesh spacing: the distance between the vertices of the ARAP mesh, in "
                 "before-photo pixels. Smaller follows finer bends and tears, but every "
                 "solve (and each re-solve while you edit) takes longer.")
-PRESET_BOX_HELP = ("Preset: a named set of stage settings (thesis variants). Choosing one "
-                   "replaces the settings below; changing those afterwards keeps the rest.")
+PRESET_BOX_HELP = ("Preset: a named set of stage settings (the thesis's variants, and flow). "
+                   "Choosing one replaces the settings below; changing those afterwards keeps "
+                   "the rest.")
 LAYER_HELP: dict[str, str] = {
     "putative": "Putative: ratio-test matches the outlier filter rejected (hidden by default)",
     "kept": "Kept: sparse matches the filter kept; they pull the deformation (handles)",

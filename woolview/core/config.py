@@ -343,26 +343,21 @@ _SECTIONS = frozenset(name for name, f in RegistrationConfig.model_fields.items(
                       if isinstance(f.default, _Stage))
 """The stage sections of a configuration (``segment``, ``features``, ...)."""
 
+_SPARSE: dict[str, Any] = {
+    "filter.method": "arap",
+    "filter.k": 5,
+    "filter.pruned_rounds": 1,
+    "deform.method": "arap",
+    "deform.unsure_spline": True,
+}
+
 PRESETS: dict[str, dict[str, Any]] = {
     "rigid": {
         "filter.method": "ransac",
         "deform.method": "affine",
     },
-    "sparse": {
-        "filter.method": "arap",
-        "filter.k": 5,
-        "filter.pruned_rounds": 1,
-        "deform.method": "arap",
-        "deform.unsure_spline": True,
-    },
-    "flow": {
-        "filter.method": "arap",
-        "filter.k": 5,
-        "filter.pruned_rounds": 1,
-        "deform.method": "arap",
-        "deform.unsure_spline": True,
-        "refine": True,
-    },
+    "sparse": _SPARSE,
+    "flow": {**_SPARSE, "refine": True},
     "dense": {
         "filter.method": "arap",
         "deform.method": "arap",
@@ -380,10 +375,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         "refine": True,
     },
 }
-"""Named variants (the thesis's, and ``flow``): ``rigid`` = SIFT + RANSAC + affine; ``sparse`` = SIFT +
-ARAP filter + ARAP deformation (chapter 3 with the section 4.6 deformation), the filter
-judging each match by its 5 nearest matches (8 in ``dense`` and ``physics``) and run once more over the
-matches it pruned (:func:`woolview.filtering.refilter_pruned`),
+"""Named variants (the thesis's, and ``flow``): ``rigid`` = SIFT + RANSAC + affine;
+``sparse`` = SIFT + ARAP filter + ARAP deformation (chapter 3 with the section 4.6
+deformation), the filter judging each match by its 5 nearest matches (8 in ``dense`` and
+``physics``) and run once more over the matches it pruned that lie near one another
+(:func:`woolview.filtering.refilter_pruned`),
 and where the fit is unsure the map follows a local spline through the matches
 (:mod:`woolview.deform.spline_blend`; in ``flow``, ``dense`` and ``physics`` too);
 ``flow`` = ``sparse`` + the photometric refinement in one pass (:class:`RefineConfig`);
