@@ -272,11 +272,11 @@ def summary_line(name: str, summary: dict) -> str:
         added = [f"{c['dense_matches']} dense"] if c.get("dense_matches") else []
     else:
         added = [f"{n} {what}" for n, what in ((grown, "grown"), (flow, "from the flow")) if n]
-    dense = "".join(f" + {a}" for a in added)
+    plus = "".join(f" + {a}" for a in added)
     unsure = (stages.get("confidence") or {}).get("skirting_line_low_fraction")
     doubt = (f" ({100 * unsure:.0f}% of it unsure: dashed in overlay.png)"
              if isinstance(unsure, float) and unsure > 0 else "")
-    return (f"{name}: {c['kept_matches']}/{c['putative_matches']} matches kept{dense}, "
+    return (f"{name}: {c['kept_matches']}/{c['putative_matches']} matches kept{plus}, "
             f"{100 * c['removed_fraction']:.1f}% of the fleece removed, "
             f"skirting line {c['skirting_line_length_px']:.0f} px{doubt}, "
             f"{summary['total_seconds']:.2f} s")
