@@ -171,6 +171,7 @@ def test_densify_adds_accurate_matches_outside_coverage(dense_run):
     assert np.all(m.score >= min(cfg.threshold, cfg.seed_threshold))
     assert 1 <= len(res.seeds) <= cfg.seed_rounds
     assert res.summary()["seeds"] == sum(s["seeds"] for s in res.seeds)
+    assert res.summary()["seeds_taken"] == sum(s["taken"] for s in res.seeds)
     assert calls[0] == ("dense", 0.0) and calls[-1] == ("dense", 1.0)
 
 
@@ -222,7 +223,7 @@ def test_spread_out_keeps_one_point_per_cell():
     assert len(spread_out(np.zeros((0, 2)), 5)) == 0
 
 
-def _seed_case(after_of, tau: float = 0.5):
+def _seed_case(after_of, tau: float = 0.5, **kwargs):
     import cv2
 
     from woolview.dense.descriptors import describe, descriptor_field
@@ -237,7 +238,7 @@ def _seed_case(after_of, tau: float = 0.5):
     return pts, wide_seeds(descriptor_field(after, 6), desc, pts.astype(float), pts.astype(float),
                            np.ones(after.shape[:2], bool), load_weights(),
                            radius=100, step=4, ratio=0.9, filter_k=8, tau=tau, k=5,
-                           threshold=0.5, residual_scale=12.0)
+                           threshold=0.5, residual_scale=12.0, **kwargs)
 
 
 def test_wide_seeds_find_a_flap_that_slid_far():
@@ -253,6 +254,29 @@ def test_wide_seeds_find_a_flap_that_slid_far():
 def test_wide_seeds_reject_unrelated_wool():
     pts, res = _seed_case(lambda b, rng: rng.uniform(0, 255, b.shape).astype(np.uint8))
     assert len(res.index) <= 0.1 * len(pts)
+
+
+def test_wide_seeds_leave_after_wool_that_other_wool_already_took():
+    """Removed wool's wrong candidates land on kept after wool that has its own matches."""
+    shift = np.array([70, -12])
+    slide = lambda b, rng: np.roll(b, (shift[1], shift[0]), axis=(0, 1))  # noqa: E731
+    pts, free = _seed_case(slide, taken_px=48.0)
+    assert len(free.index) >= 0.8 * len(pts) and free.taken == 0
+    # the flap's after place already shows before wool 200 px to the right
+    place = (pts + shift).astype(float)
+    other = (place + [200.0, 0.0], place + [3.0, 2.0])
+    _, res = _seed_case(slide, taken=other, taken_px=48.0)
+    assert len(res.index) == 0 and res.rigid == free.rigid and res.taken == len(free.index)
+    _, off = _seed_case(slide, taken=other, taken_px=0.0)
+    np.testing.assert_array_equal(off.index, free.index)
+    # matches of the flap's own wool take nothing from it
+    own = (pts.astype(float) + [4.0, 0.0], place + [4.0, 0.0])
+    _, same = _seed_case(slide, taken=own, taken_px=48.0)
+    np.testing.assert_array_equal(same.index, free.index)
+    # nor do a few matches of the wool beside its edge, whatever wool they came from
+    edge = (other[0][:5], other[1][:5])
+    _, beside = _seed_case(slide, taken=edge, taken_px=48.0)
+    np.testing.assert_array_equal(beside.index, free.index)
 
 
 def test_rigidity_filters_off_with_tau_zero():

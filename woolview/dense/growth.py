@@ -123,6 +123,7 @@ class DenseResult:
             "pruned": self.pruned,
             "steps": len(self.steps),
             "seeds": sum(r["seeds"] for r in self.seeds),
+            "seeds_taken": sum(r["taken"] for r in self.seeds),
             "seconds": {k: round(v, 4) for k, v in self.timings.items()},
         }
 
@@ -376,10 +377,11 @@ def densify(
                            weights, radius=cfg.seed_radius, step=cfg.seed_step,
                            ratio=cfg.seed_ratio, filter_k=cfg.post_filter_k,
                            tau=cfg.post_filter_tau, k=cfg.k, threshold=cfg.seed_threshold,
-                           residual_scale=c0, trim=trim, cancel=cancel)
+                           residual_scale=c0, trim=trim, taken=(st.inl_b, st.inl_a),
+                           taken_px=cfg.seed_taken_px, cancel=cancel)
         timings["seeds"] += time.perf_counter() - t4
         seed_log.append({"searched": seeds.searched, "distinctive": seeds.distinctive,
-                         "rigid": seeds.rigid, "seeds": len(seeds.index),
+                         "rigid": seeds.rigid, "taken": seeds.taken, "seeds": len(seeds.index),
                          "seconds": time.perf_counter() - t4})
         if len(seeds.index) == 0:
             break

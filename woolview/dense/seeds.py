@@ -13,6 +13,16 @@ a flap's matches are judged by each other and not by the wool across the tear,
 and finally asks the MLP about each survivor with its ``k`` nearest fellow
 survivors as neighbours. What passes joins the inlier set and the growth
 resumes from it.
+
+Most points left over lie on removed wool, which has no true match. Their
+wrong candidates land on kept after wool, and a few of them can agree with
+one another by chance. But that after wool is usually matched already, from
+before wool far away, and one place of the after photo cannot show two places
+of the before photo: a seed is dropped when the :data:`TAKEN_COUNT`
+correspondences nearest to its after place all lie within ``taken_px`` of it
+and all come from before wool more than ``2 * taken_px`` from its own. A flap
+that slid far is matched by no one yet, and the few matches of the wool beside
+its edge do not make that count.
 """
 
 from __future__ import annotations
@@ -29,7 +39,11 @@ from .descriptors import DescriptorField
 from .features import input_vector
 from .model import MLPWeights
 
-__all__ = ["SeedResult", "spread_out", "wide_seeds"]
+__all__ = ["SeedResult", "TAKEN_COUNT", "spread_out", "wide_seeds"]
+
+TAKEN_COUNT = 8
+"""Correspondences that must surround a seed's after place, all from before wool far
+from the seed's, for that place to count as taken."""
 
 
 @dataclass
@@ -47,6 +61,8 @@ class SeedResult:
         The MLP inputs.
     searched, distinctive, rigid : int
         Points searched, passing the ratio test, passing the rigidity filter.
+    taken : int
+        Seeds the MLP accepted that were dropped because their after place was taken.
     """
 
     index: np.ndarray
@@ -56,6 +72,7 @@ class SeedResult:
     searched: int
     distinctive: int
     rigid: int
+    taken: int = 0
 
 
 def spread_out(points: np.ndarray, spacing: float) -> np.ndarray:
@@ -65,6 +82,18 @@ def spread_out(points: np.ndarray, spacing: float) -> np.ndarray:
     cell = np.floor(np.asarray(points, np.float64) / float(spacing)).astype(np.int64)
     _, first = np.unique(cell, axis=0, return_index=True)
     return np.sort(first)
+
+
+def _taken_elsewhere(b: np.ndarray, a: np.ndarray, taken_b: np.ndarray, taken_a: np.ndarray,
+                     radius: float) -> np.ndarray:
+    """Whether the :data:`TAKEN_COUNT` ``taken_a`` nearest to each ``a`` all lie within
+    ``radius`` and their ``taken_b`` all more than ``2 * radius`` from ``b``: that after
+    wool shows other before wool."""
+    if len(taken_a) < TAKEN_COUNT:
+        return np.zeros(len(a), bool)
+    d, j = cKDTree(taken_a).query(a, k=TAKEN_COUNT)
+    far = np.linalg.norm(taken_b[j] - b[:, None, :], axis=2) > 2.0 * radius
+    return ((d <= radius) & far).all(axis=1)
 
 
 def _empty(k: int, searched: int = 0, distinctive: int = 0, rigid: int = 0) -> SeedResult:
@@ -89,6 +118,8 @@ def wide_seeds(
     threshold: float,
     residual_scale: float,
     trim: int = 1,
+    taken: tuple[np.ndarray, np.ndarray] | None = None,
+    taken_px: float = 0.0,
     cancel: CancelArg = None,
 ) -> SeedResult:
     """Mutually consistent distinctive matches of ``points`` found in a wide window.
@@ -117,6 +148,12 @@ def wide_seeds(
     k, threshold, residual_scale, trim
         MLP neighbours (the nearest fellow survivors), acceptance threshold and
         input settings (as in the growth).
+    taken : ((M, 2), (M, 2)) arrays, optional
+        Before and after positions of the correspondences found so far.
+    taken_px : float
+        A seed is dropped when the :data:`TAKEN_COUNT` ``taken`` after positions
+        nearest to its after place all lie within ``taken_px`` of it and their before
+        positions all lie more than ``2 * taken_px`` from its own (0: none is).
     cancel : CancelToken or callable, optional
 
     Returns
@@ -146,5 +183,10 @@ def wide_seeds(
     x = input_vector(e[sel, 0], b, a, b[nb], a[nb], residual_scale, trim)
     prob = weights.predict_proba(x)
     ok = prob >= threshold
+    n_taken = 0
+    if taken is not None and taken_px > 0 and ok.any():
+        elsewhere = _taken_elsewhere(b[ok], a[ok], taken[0], taken[1], taken_px)
+        ok[ok] = ~elsewhere
+        n_taken = int(elsewhere.sum())
     return SeedResult(sel[ok], a[ok], prob[ok].astype(np.float64), x[ok], n, distinctive,
-                      len(sel))
+                      len(sel), n_taken)
