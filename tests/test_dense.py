@@ -273,10 +273,14 @@ def test_wide_seeds_leave_after_wool_that_other_wool_already_took():
     own = (pts.astype(float) + [4.0, 0.0], place + [4.0, 0.0])
     _, same = _seed_case(slide, taken=own, taken_px=48.0)
     np.testing.assert_array_equal(same.index, free.index)
-    # nor do a few matches of the wool beside its edge, whatever wool they came from
-    edge = (other[0][:5], other[1][:5])
-    _, beside = _seed_case(slide, taken=edge, taken_px=48.0)
-    np.testing.assert_array_equal(beside.index, free.index)
+    # matches of other wool beside the flap's edge take only the seeds beside them
+    ys = np.arange(place[:, 1].min() - 20, place[:, 1].max() + 20, 10.0)
+    beside_a = np.stack([np.full(len(ys), place[:, 0].min() - 30), ys], 1)
+    beside = (beside_a + [-150.0, 0.0], beside_a)
+    _, res = _seed_case(slide, taken=beside, taken_px=48.0)
+    clear = np.linalg.norm(free.after_xy[:, None] - beside_a[None], axis=2).min(1) > 48
+    assert clear.sum() >= 0.5 * len(free.index)
+    assert set(free.index[clear]) <= set(res.index) < set(free.index)
 
 
 def test_rigidity_filters_off_with_tau_zero():
