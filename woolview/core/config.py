@@ -199,10 +199,11 @@ class DenseConfig(_Stage):
     seed_threshold: float = Field(
         0.5, ge=0.0, lt=1.0, description="MLP probability a seed needs against its fellow seeds"
     )
-    seed_taken_px: float = Field(
-        48.0, ge=0.0, le=1024.0, description="a seed is dropped when the 8 correspondences "
-        "nearest to its after place all lie within this distance of it and all come from "
-        "before wool more than twice this far from its own: that after wool is taken (0: off)"
+    taken_px: float = Field(
+        48.0, ge=0.0, le=1024.0, description="a wide seed, and after the growth an added "
+        "match, is dropped when the 8 correspondences nearest to its after place all lie "
+        "within this distance of it and all come from before wool more than twice this far "
+        "from its own: that after wool is taken (0: off)"
     )
     arap_iterations: int = Field(60, ge=1, le=1000, description="local-global iterations per re-fit")
     arap_tol: float = Field(0.05, gt=0.0, description="ARAP re-fit stop: largest vertex step")

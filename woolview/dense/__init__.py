@@ -5,7 +5,8 @@ ARAP-filtered sparse SIFT inliers into the deformed regions near the fleece edge
 dense SIFT on a grid outside the sparse coverage, windowed search around the
 position predicted by the nearest inliers (or by the deformation, re-fitted as
 the set grows), an MLP on the descriptor distance and the neighbour-graph
-residuals, greedy growth nearest-first and a final rigidity check. The caller
+residuals, greedy growth nearest-first, a final rigidity check and a check that no
+added match claims after wool other wool has matched (:mod:`.taken`). The caller
 fits the deformation of sparse + dense with :func:`woolview.fitting.fit`.
 :mod:`woolview.training.dense` trains the MLP from the marker ground truth.
 """
@@ -31,6 +32,8 @@ _LAZY = {
     "save_weights": ".model",
     "search_candidates": ".candidates",
     "shipped_weights_path": ".model",
+    "taken_by_others": ".taken",
+    "taken_elsewhere": ".taken",
     "window_offsets": ".candidates",
 }
 

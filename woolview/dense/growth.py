@@ -59,6 +59,7 @@ from .descriptors import DescriptorField, describe, describe_turned, descriptor_
 from .features import RESIDUAL_SCALE, input_vector
 from .model import MLPWeights, load_weights
 from .seeds import spread_out, wide_seeds
+from .taken import taken_by_others
 
 __all__ = ["DenseResult", "densify"]
 
@@ -97,7 +98,12 @@ class DenseResult:
         (not in ``matches``).
     seeds : list of dict
         Per seeding round (:mod:`woolview.dense.seeds`): points searched, passing
-        the ratio test, passing the rigidity filter, seeds added, seconds.
+        the ratio test, passing the rigidity filter, seeds dropped as taken, seeds
+        added, seconds.
+    taken : int
+        Matches the growth accepted but dropped at the end because other wool's
+        correspondences took their after place (:mod:`woolview.dense.taken`; not in
+        ``matches``).
     """
 
     matches: Matches
@@ -110,6 +116,7 @@ class DenseResult:
     inputs: np.ndarray | None = None
     pruned: int = 0
     seeds: list[dict[str, Any]] = field(default_factory=list)
+    taken: int = 0
 
     def all_matches(self, sparse: Matches) -> Matches:
         """``sparse`` followed by the added matches."""
@@ -124,6 +131,7 @@ class DenseResult:
             "steps": len(self.steps),
             "seeds": sum(r["seeds"] for r in self.seeds),
             "seeds_taken": sum(r["taken"] for r in self.seeds),
+            "taken": self.taken,
             "seconds": {k: round(v, 4) for k, v in self.timings.items()},
         }
 
@@ -268,7 +276,7 @@ def densify(
     last_dist = np.full(n_pts, np.inf)
     steps: list[dict[str, Any]] = []
     seed_log: list[dict[str, Any]] = []
-    counters = {"classified": 0, "dropped": 0, "since_refit": 0, "since_filter": 0}
+    counters = {"classified": 0, "dropped": 0, "taken": 0, "since_refit": 0, "since_filter": 0}
 
     def grow() -> None:
         nonlocal deformation
@@ -378,7 +386,7 @@ def densify(
                            ratio=cfg.seed_ratio, filter_k=cfg.post_filter_k,
                            tau=cfg.post_filter_tau, k=cfg.k, threshold=cfg.seed_threshold,
                            residual_scale=c0, trim=trim, taken=(st.inl_b, st.inl_a),
-                           taken_px=cfg.seed_taken_px, cancel=cancel)
+                           taken_px=cfg.taken_px, cancel=cancel)
         timings["seeds"] += time.perf_counter() - t4
         seed_log.append({"searched": seeds.searched, "distinctive": seeds.distinctive,
                          "rigid": seeds.rigid, "taken": seeds.taken, "seeds": len(seeds.index),
@@ -398,12 +406,14 @@ def densify(
         t4 = time.perf_counter()
         counters["dropped"] += st.prune(cfg, cancel)
         timings["post_filter"] += time.perf_counter() - t4
+    if st.n_added and cfg.taken_px > 0:
+        counters["taken"] = st.drop_taken(cfg.taken_px)
     added = Matches(st.inl_b[st.n_sparse:], st.inl_a[st.n_sparse:], st.prob, origin="dense")
     timings["total"] = time.perf_counter() - t_start
     report(progress, STAGE, 1.0)
     return DenseResult(added, counters["classified"], len(added), n_pts, steps, covered, timings,
                        st.inputs if st.inputs is not None else np.empty((0, cfg.k + 1), np.float32),
-                       counters["dropped"], seed_log)
+                       counters["dropped"], seed_log, counters["taken"])
 
 
 class _Front:
@@ -427,6 +437,20 @@ class _Front:
         self.prob = np.concatenate([self.prob, prob])
         self.inputs = inputs if self.inputs is None else np.concatenate([self.inputs, inputs])
         self.tree = cKDTree(self.inl_b)
+
+    def drop_taken(self, radius: float) -> int:
+        """Drop the added matches whose after place other wool's correspondences took
+        (:func:`woolview.dense.taken.taken_by_others`)."""
+        taken = taken_by_others(self.inl_b, self.inl_a, radius)
+        taken[: self.n_sparse] = False
+        if not taken.any():
+            return 0
+        added = ~taken[self.n_sparse :]
+        self.inl_b, self.inl_a = self.inl_b[~taken], self.inl_a[~taken]
+        self.prob = self.prob[added]
+        self.inputs = self.inputs[added]
+        self.tree = cKDTree(self.inl_b)
+        return int(taken.sum())
 
     def prune(self, cfg: DenseConfig, cancel: CancelArg) -> int:
         """Drop the added matches the rigidity filter prunes from sparse + added."""

@@ -18,7 +18,7 @@ Most points left over lie on removed wool, which has no true match. Their
 wrong candidates land on kept after wool, and a few of them can agree with
 one another by chance. But that after wool is usually matched already, from
 before wool far away, and one place of the after photo cannot show two places
-of the before photo: a seed is dropped when the :data:`TAKEN_COUNT`
+of the before photo: a seed is dropped when the :data:`~woolview.dense.taken.TAKEN_COUNT`
 correspondences nearest to its after place all lie within ``taken_px`` of it
 and all come from before wool more than ``2 * taken_px`` from its own. A flap
 that slid far is matched by no one yet, and the few matches of the wool beside
@@ -38,12 +38,9 @@ from .candidates import search_candidates
 from .descriptors import DescriptorField
 from .features import input_vector
 from .model import MLPWeights
+from .taken import taken_elsewhere
 
-__all__ = ["SeedResult", "TAKEN_COUNT", "spread_out", "wide_seeds"]
-
-TAKEN_COUNT = 8
-"""Correspondences that must surround a seed's after place, all from before wool far
-from the seed's, for that place to count as taken."""
+__all__ = ["SeedResult", "spread_out", "wide_seeds"]
 
 
 @dataclass
@@ -82,18 +79,6 @@ def spread_out(points: np.ndarray, spacing: float) -> np.ndarray:
     cell = np.floor(np.asarray(points, np.float64) / float(spacing)).astype(np.int64)
     _, first = np.unique(cell, axis=0, return_index=True)
     return np.sort(first)
-
-
-def _taken_elsewhere(b: np.ndarray, a: np.ndarray, taken_b: np.ndarray, taken_a: np.ndarray,
-                     radius: float) -> np.ndarray:
-    """Whether the :data:`TAKEN_COUNT` ``taken_a`` nearest to each ``a`` all lie within
-    ``radius`` and their ``taken_b`` all more than ``2 * radius`` from ``b``: that after
-    wool shows other before wool."""
-    if len(taken_a) < TAKEN_COUNT:
-        return np.zeros(len(a), bool)
-    d, j = cKDTree(taken_a).query(a, k=TAKEN_COUNT)
-    far = np.linalg.norm(taken_b[j] - b[:, None, :], axis=2) > 2.0 * radius
-    return ((d <= radius) & far).all(axis=1)
 
 
 def _empty(k: int, searched: int = 0, distinctive: int = 0, rigid: int = 0) -> SeedResult:
@@ -151,7 +136,7 @@ def wide_seeds(
     taken : ((M, 2), (M, 2)) arrays, optional
         Before and after positions of the correspondences found so far.
     taken_px : float
-        A seed is dropped when the :data:`TAKEN_COUNT` ``taken`` after positions
+        A seed is dropped when the :data:`~woolview.dense.taken.TAKEN_COUNT` ``taken`` after positions
         nearest to its after place all lie within ``taken_px`` of it and their before
         positions all lie more than ``2 * taken_px`` from its own (0: none is).
     cancel : CancelToken or callable, optional
@@ -185,7 +170,7 @@ def wide_seeds(
     ok = prob >= threshold
     n_taken = 0
     if taken is not None and taken_px > 0 and ok.any():
-        elsewhere = _taken_elsewhere(b[ok], a[ok], taken[0], taken[1], taken_px)
+        elsewhere = taken_elsewhere(b[ok], a[ok], taken[0], taken[1], taken_px)
         ok[ok] = ~elsewhere
         n_taken = int(elsewhere.sum())
     return SeedResult(sel[ok], a[ok], prob[ok].astype(np.float64), x[ok], n, distinctive,
