@@ -1,6 +1,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from woolview.skirting import (
     distance_between_lines,
@@ -39,12 +40,32 @@ def test_removed_is_the_part_mapped_outside_the_after_fleece():
     assert not removed[~before].any()
 
 
-def test_out_of_frame_wool_is_kept():
+def test_out_of_frame_wool_is_kept_where_the_after_fleece_reaches_that_edge():
     before, after = _masks()
     mx, my = _identity()
     mx = mx - 100.0  # the left of the fleece maps beyond the after frame
-    removed = removed_mask(before, np.ones_like(after), mx, my, min_area=0, smooth_radius=0)
-    assert not removed.any()
+    for rule in ("edge", "kept"):
+        removed = removed_mask(before, np.ones_like(after), mx, my, min_area=0, smooth_radius=0,
+                               beyond_frame=rule)
+        assert not removed.any()
+
+
+def test_out_of_frame_wool_is_removed_where_the_after_photo_shows_background_there():
+    before, _ = _masks()
+    mx, my = _identity()
+    mx[~before], my[~before] = np.nan, np.nan
+    my = my - 100.0  # the top half of the fleece maps above the after frame
+    after = np.zeros((H, W), bool)
+    after[0:60, 50:150] = True  # the after fleece reaches the top edge only at x < 150
+    removed = removed_mask(before, after, mx, my, min_area=0, smooth_radius=0)
+    beyond = before & (my < 0)
+    np.testing.assert_array_equal(removed[beyond], ~after[0][np.nonzero(beyond)[1]])
+    assert not removed[~before].any()
+    kept = removed_mask(before, after, mx, my, min_area=0, smooth_radius=0, beyond_frame="kept")
+    assert not kept[beyond].any()
+    np.testing.assert_array_equal(kept[~beyond], removed[~beyond])
+    with pytest.raises(ValueError, match="beyond_frame"):
+        removed_mask(before, after, mx, my, beyond_frame="left")
 
 
 def test_skirting_line_follows_the_cut_and_excludes_the_fleece_edge():

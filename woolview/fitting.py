@@ -370,6 +370,7 @@ def map_wool(
         removed = removed_mask(
             small, after_mask, map_x, map_y, min_area=int(round(sk.min_area / (k * k))),
             smooth_radius=max(1, int(round(sk.smooth_radius / k))) if sk.smooth_radius else 0,
+            beyond_frame=sk.beyond_frame,
         )
         lines = skirting_line(small, removed, edge_margin=sk.edge_margin / k)
         if k > 1:

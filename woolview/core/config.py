@@ -294,6 +294,10 @@ class SkirtingConfig(_Stage):
     min_area: int = Field(200, ge=0, le=INT32_MAX, description="smallest removed region kept, px")
     smooth_radius: int = Field(3, ge=0, le=256, description="smoothing of the removed mask, px")
     edge_margin: float = Field(2.0, ge=0.0, le=1000.0, description="px")
+    beyond_frame: Literal["edge", "kept"] = Field(
+        "edge", description="wool the map puts beyond the after photo's frame: removed where "
+        "the after photo shows background at that edge of the frame, kept where the after "
+        "fleece reaches it (edge), or always kept (kept)")
 
 
 class RegistrationConfig(_Stage):

@@ -159,7 +159,7 @@ def run_method(
         map_x, map_y, matches, info = out.map_x, out.map_y, out.matches, out.info
     t_map = time.perf_counter() - t
     removed = removed_mask(before_mask, after_mask, map_x, map_y, min_area=sk.min_area,
-                           smooth_radius=sk.smooth_radius)
+                           smooth_radius=sk.smooth_radius, beyond_frame=sk.beyond_frame)
     seconds = time.perf_counter() - t + masks.seconds
     return MethodOutput(
         method=spec, map_x=map_x, map_y=map_y, before_mask=before_mask, after_mask=after_mask,

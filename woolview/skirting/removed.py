@@ -33,8 +33,15 @@ def removed_mask(
     *,
     min_area: int = 200,
     smooth_radius: int = 3,
+    beyond_frame: str = "edge",
 ) -> np.ndarray:
     """Wool inside the before fleece whose mapped position lies outside the after fleece.
+
+    Wool the map puts beyond the after photo's frame has left the view. Kept wool stays
+    joined to the fleece, so where it left, the after fleece reaches that edge of the
+    frame; where the after photo shows background at that edge, nothing left the view
+    there and the wool is removed (``beyond_frame="edge"``: the after mask is read at
+    the frame's nearest pixel). ``"kept"`` keeps all wool mapped beyond the frame.
 
     Parameters
     ----------
@@ -45,16 +52,24 @@ def removed_mask(
         Removed regions smaller than this many pixels are dropped as noise.
     smooth_radius : int
         Radius of a morphological opening that removes one-pixel slivers.
+    beyond_frame : {"edge", "kept"}
+        Wool mapped beyond the after photo's frame: judged at the frame's edge, or kept.
 
     Returns
     -------
     (H, W) bool
     """
     before_mask = np.asarray(before_mask, dtype=bool)
-    # wool mapped beyond the after photo's frame left the view, not the fleece: kept
+    if beyond_frame not in ("edge", "kept"):
+        raise ValueError(f"beyond_frame must be 'edge' or 'kept', got {beyond_frame!r}")
     mx, my = _remap_coordinates(map_x), _remap_coordinates(map_y)
-    kept_f = cv2.remap(np.asarray(after_mask, dtype=np.uint8) * 255, mx, my, cv2.INTER_LINEAR,
-                       borderMode=cv2.BORDER_CONSTANT, borderValue=255)
+    am = np.asarray(after_mask, dtype=np.uint8) * 255
+    if beyond_frame == "edge":
+        kept_f = cv2.remap(am, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        kept_f[(mx < -1e5) | (my < -1e5)] = 255  # no map here: never removed
+    else:
+        kept_f = cv2.remap(am, mx, my, cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=255)
     removed = before_mask & (kept_f < 128)
     if smooth_radius > 0:
         k = cv2.getStructuringElement(
