@@ -94,6 +94,23 @@ def test_dark_background_blob_with_rail(dark_scene):
     np.testing.assert_array_equal(mask, segment_fleece(img, background="dark"))
 
 
+def test_pale_wool_open_to_the_background_is_kept(dark_scene):
+    img, truth, rail = dark_scene
+    ys, xs = np.nonzero(truth)
+    top = int(ys.min())
+    cx = int(xs[ys == top].mean())
+    yy, xx = np.mgrid[0 : truth.shape[0], 0 : truth.shape[1]]
+    # a patch of wool as pale as the rail, open to the background through a 12 px neck
+    pale = truth & ((np.hypot(xx - cx, yy - (top + 60)) < 36)
+                    | ((np.abs(xx - cx) < 6) & (yy < top + 60)))
+    shaded = img.astype(np.float64)
+    shaded[pale] = RAIL_RGB * _texture(np.random.default_rng(5), truth.shape)[pale][:, None]
+    mask = segment_fleece(_to_u8(shaded))
+    assert mask[pale].mean() > 0.99
+    assert mask[rail].mean() < 0.01
+    assert _iou(mask, truth) > 0.99
+
+
 def test_blue_background_blob():
     rng = np.random.default_rng(2)
     shape = (360, 720)

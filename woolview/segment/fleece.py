@@ -16,7 +16,11 @@ In both cases candidates must also be saturated: the rig's metal bars and
 rails are lit by the same warm light but are far less saturated than wool
 (saturation about 0.45 against about 0.7 at a quarter resolution), so an Otsu
 cut on the candidates' saturation, held within a band relative to their
-median, removes them.
+median, removes them. Lit wool can be as pale as the bars (a highlight, white
+tips); a region the cut removed is given back when the fleece rings it almost
+wholly (9/10 of the pixels around it), which a bar crossing or touching the
+fleece never is. On generated pairs a pale highlight at the fleece's edge left
+a notch the hole filling could not close.
 
 Photos without colour
     A grey photo (a 2-D array, or RGB with equal channels, as a grey file
@@ -47,6 +51,9 @@ _BLACK_FLOOR = 15.0
 # The saturation cut is held within this band, relative to the candidates' median
 # saturation (wool dominates the candidates, so the median is the wool's).
 _SAT_BAND = (0.5, 0.8)
+# A region the saturation cut removed is given back when at least this share of
+# the pixels around it is fleece.
+_ENCLOSED_SHARE = 0.9
 _BLUE_T_RANGE = (-0.1, 0.3)
 # Fraction of the border ring that must be blue for "auto" to pick "blue".
 _BLUE_BORDER_FRACTION = 0.3
@@ -407,7 +414,24 @@ def _saturation_cut(candidates: np.ndarray, sat: np.ndarray) -> np.ndarray:
         return candidates
     median = _median(hist)
     t = float(np.clip(_otsu(hist), _SAT_BAND[0] * median, _SAT_BAND[1] * median))
-    return candidates & (sat > t)
+    kept = candidates & (sat > t)
+    return _give_back_enclosed(candidates & ~kept, kept)
+
+
+def _give_back_enclosed(cut: np.ndarray, kept: np.ndarray) -> np.ndarray:
+    """``kept`` with the regions of ``cut`` that its largest component all but rings."""
+    n, labels = cv2.connectedComponents(cut.view(np.uint8), connectivity=8)
+    if n <= 1:
+        return kept
+    fleece = _largest_component(kept)
+    # each pixel next to a cut region, labelled with (the largest label of) that region
+    near = cv2.dilate(labels.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int32)
+    ring = (labels == 0) & (near > 0)
+    around = np.bincount(near[ring], minlength=n)
+    on_fleece = np.bincount(near[ring], weights=fleece[ring], minlength=n)
+    enclosed = on_fleece >= _ENCLOSED_SHARE * np.maximum(around, 1)
+    enclosed[0] = False
+    return kept | enclosed[labels]
 
 
 def _largest_component(mask: np.ndarray) -> np.ndarray:
