@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 import cv2
 import numpy as np
 from scipy import ndimage
@@ -33,7 +35,7 @@ def removed_mask(
     *,
     min_area: int = 200,
     smooth_radius: int = 3,
-    beyond_frame: str = "edge",
+    beyond_frame: Literal["edge", "kept"] = "edge",
 ) -> np.ndarray:
     """Wool inside the before fleece whose mapped position lies outside the after fleece.
 
@@ -63,13 +65,10 @@ def removed_mask(
     if beyond_frame not in ("edge", "kept"):
         raise ValueError(f"beyond_frame must be 'edge' or 'kept', got {beyond_frame!r}")
     mx, my = _remap_coordinates(map_x), _remap_coordinates(map_y)
-    am = np.asarray(after_mask, dtype=np.uint8) * 255
-    if beyond_frame == "edge":
-        kept_f = cv2.remap(am, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        kept_f[(mx < -1e5) | (my < -1e5)] = 255  # no map here: never removed
-    else:
-        kept_f = cv2.remap(am, mx, my, cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_CONSTANT, borderValue=255)
+    border = cv2.BORDER_REPLICATE if beyond_frame == "edge" else cv2.BORDER_CONSTANT
+    kept_f = cv2.remap(np.asarray(after_mask, dtype=np.uint8) * 255, mx, my, cv2.INTER_LINEAR,
+                       borderMode=border, borderValue=255)
+    kept_f[(mx < -1e5) | (my < -1e5)] = 255  # no map here (NaN): never removed
     removed = before_mask & (kept_f < 128)
     if smooth_radius > 0:
         k = cv2.getStructuringElement(
