@@ -167,7 +167,11 @@ def test_dense_run_in_the_app_is_the_pipelines(qtbot, window, tmp_path):
     assert window.layer_panel.counts["dense"].text() == str(n_dense)
     dots = window.match_layers["before"].items["dense"][0]
     assert len(dots.data) == n_dense and dots.isVisible()
-    assert f"{n_dense} dense" in window.run_panel.stage.text()
+    # the run's counts in the command line's words: grown apart from the flow's
+    grown, flow = ref.stages["dense"]["accepted"], ref.stages.get("refine", {}).get("matches", 0)
+    assert grown + flow == n_dense
+    assert f"{grown} grown" in window.run_panel.stage.text()
+    assert (f"{flow} from the flow" in window.run_panel.stage.text()) == (flow > 0)
 
     # the run panel gives back the settings the run had (Ctrl+R repeats it)
     assert window.run_panel.config() == DENSE

@@ -229,3 +229,8 @@ def test_register_says_how_much_of_the_line_is_unsure():
                                                  "flow, 10.0% of the fleece removed")
     summary["stages"] = {"refine": {"matches": 7}}
     assert summary_line("p", summary).startswith("p: 90/100 matches kept + 7 from the flow, ")
+    # the simulation's and the hand-placed correspondences are said too
+    summary["counts"]["correspondences_by_origin"] = {"sparse": 90, "dense": 7, "physics": 5,
+                                                      "manual": 2}
+    assert summary_line("p", summary).startswith(
+        "p: 90/100 matches kept + 7 from the flow + 5 from the simulation + 2 placed by hand, ")

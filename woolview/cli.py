@@ -264,15 +264,12 @@ def summary_line(name: str, summary: dict) -> str:
     """The one line ``register`` prints about a result (``RegistrationResult.summary()``):
     matches (those the dense stage grew and the refinement's flow added apart), removed
     share, the skirting line and how much of it is unsure, seconds."""
+    from .fitting import added_correspondences
+
     c = summary["counts"]
     stages = summary.get("stages", {})
-    grown = (stages.get("dense") or {}).get("accepted")
-    flow = (stages.get("refine") or {}).get("matches")
-    if grown is None and flow is None:
-        added = [f"{c['dense_matches']} dense"] if c.get("dense_matches") else []
-    else:
-        added = [f"{n} {what}" for n, what in ((grown, "grown"), (flow, "from the flow")) if n]
-    plus = "".join(f" + {a}" for a in added)
+    by_origin = {"dense": c.get("dense_matches", 0), **c.get("correspondences_by_origin", {})}
+    plus = "".join(f" + {a}" for a in added_correspondences(by_origin, stages))
     unsure = (stages.get("confidence") or {}).get("skirting_line_low_fraction")
     doubt = (f" ({100 * unsure:.0f}% of it unsure: dashed in overlay.png)"
              if isinstance(unsure, float) and unsure > 0 else "")

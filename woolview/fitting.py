@@ -19,6 +19,7 @@ The three steps are public so that callers can stop early or resume:
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,6 +46,7 @@ __all__ = [
     "FIT_STAGES",
     "MappedWool",
     "RegistrationResult",
+    "added_correspondences",
     "correspondence_weights",
     "fit",
     "fit_and_map",
@@ -164,6 +166,39 @@ class RegistrationResult:
             "total_seconds": round(sum(self.timings.values()), 4),
             "config": self.config.model_dump(mode="json"),
         }
+
+
+def added_correspondences(by_origin: Mapping[str, int], stages: Mapping[str, dict]) -> list[str]:
+    """What a registration added to its kept sparse matches, as ``"N what"`` phrases.
+
+    The rows of origin ``dense`` are told apart by the stages' reports into those
+    the dense stage grew (``stages["dense"]["accepted"]``) and those the
+    refinement's flow added (``stages["refine"]["matches"]``); without either
+    report they are counted as one (``"N dense"``). The simulation's and the
+    hand-placed correspondences follow. Origins with none are left out.
+
+    Parameters
+    ----------
+    by_origin : mapping
+        Correspondences per origin (:meth:`Matches.counts`).
+    stages : mapping
+        The optional stages' reports (:attr:`RegistrationResult.stages`).
+
+    Returns
+    -------
+    list of str
+        E.g. ``["3227 grown", "5778 from the flow"]``; the command line and the
+        desktop app both say a run's counts with these words.
+    """
+    grown = (stages.get("dense") or {}).get("accepted")
+    flow = (stages.get("refine") or {}).get("matches")
+    if grown is None and flow is None:
+        parts = [(by_origin.get("dense", 0), "dense")]
+    else:
+        parts = [(grown or 0, "grown"), (flow or 0, "from the flow")]
+    parts += [(by_origin.get("physics", 0), "from the simulation"),
+              (by_origin.get("manual", 0), "placed by hand")]
+    return [f"{n} {what}" for n, what in parts if n]
 
 
 @dataclass

@@ -15,7 +15,7 @@ from PySide6.QtCore import QObject, Signal
 
 from ..core.config import RegistrationConfig
 from ..core.tables import MatchTable
-from ..fitting import FIT_STAGES, RegistrationResult
+from ..fitting import FIT_STAGES, RegistrationResult, added_correspondences
 from ..pipeline import run_stages
 from . import jobs
 from .model import SessionModel
@@ -138,8 +138,7 @@ class TaskController(QObject):
         self.model.set_result(result, table)
         self.model.mark_dirty()
         self._show_timings(result, "Run")
-        counts = result.correspondences.counts()
-        added = ", ".join(f"{n} {o}" for o, n in counts.items() if o != "sparse" and n)
+        added = ", ".join(added_correspondences(result.correspondences.counts(), result.stages))
         self.run_panel.set_progress(1.0, f"Done: {int(result.inliers.sum())} of "
                                          f"{len(result.putative)} matches kept"
                                          + (f", {added}" if added else ""))
