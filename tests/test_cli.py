@@ -234,3 +234,12 @@ def test_register_says_how_much_of_the_line_is_unsure():
                                                       "manual": 2}
     assert summary_line("p", summary).startswith(
         "p: 90/100 matches kept + 7 from the flow + 5 from the simulation + 2 placed by hand, ")
+    # a stage that ran and added nothing says so; one that did not run is not named
+    summary["counts"]["correspondences_by_origin"]["physics"] = 0
+    summary["stages"]["physics"] = {"matches": 0}
+    summary["stages"]["dense"] = {"accepted": 0}
+    assert summary_line("p", summary).startswith(
+        "p: 90/100 matches kept + 0 grown + 7 from the flow + 0 from the simulation + 2 placed "
+        "by hand, ")
+    del summary["stages"]["physics"]
+    assert "simulation" not in summary_line("p", summary)

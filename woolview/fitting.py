@@ -175,7 +175,9 @@ def added_correspondences(by_origin: Mapping[str, int], stages: Mapping[str, dic
     the dense stage grew (``stages["dense"]["accepted"]``) and those the
     refinement's flow added (``stages["refine"]["matches"]``); without either
     report they are counted as one (``"N dense"``). The simulation's and the
-    hand-placed correspondences follow. Origins with none are left out.
+    hand-placed correspondences follow. A stage that ran is said even when it
+    added none (``"0 from the simulation"``: the time it took gave nothing);
+    other origins only where they have rows.
 
     Parameters
     ----------
@@ -192,13 +194,15 @@ def added_correspondences(by_origin: Mapping[str, int], stages: Mapping[str, dic
     """
     grown = (stages.get("dense") or {}).get("accepted")
     flow = (stages.get("refine") or {}).get("matches")
+    ran = {"grown": grown is not None, "from the flow": flow is not None,
+           "from the simulation": "physics" in stages}
     if grown is None and flow is None:
         parts = [(by_origin.get("dense", 0), "dense")]
     else:
         parts = [(grown or 0, "grown"), (flow or 0, "from the flow")]
     parts += [(by_origin.get("physics", 0), "from the simulation"),
               (by_origin.get("manual", 0), "placed by hand")]
-    return [f"{n} {what}" for n, what in parts if n]
+    return [f"{n} {what}" for n, what in parts if n or ran.get(what, False)]
 
 
 @dataclass
