@@ -28,13 +28,11 @@ truth, a wider search over larger patches cannot mend the map there.
 from __future__ import annotations
 
 import argparse
-import csv
-from collections import defaultdict
 from pathlib import Path
 
 import cv2
 import numpy as np
-from _common import dataset_path, machine
+from _common import dataset_path, machine, moved_markers_by_pair
 
 from woolview.dense.model import held_out_model_path
 from woolview.eval.methods import method_config
@@ -96,22 +94,12 @@ def main() -> None:
                     help="the markers as found instead of the truth on the unmarked photos")
     args = ap.parse_args()
     patches = [int(p) for p in args.patches.split(",")]
-    table = args.eval_out / ("markers.csv" if args.as_found else "unmarked/markers.csv")
-    if not table.is_file():
-        raise SystemExit(f"no {table}; run woolview eval first")
     cfg = method_config(args.method)
     if cfg is None:
         raise SystemExit(f"{args.method!r} is not a preset")
     if cfg.densify and args.held_out_models is None:
         raise SystemExit("a densifying method needs --held-out-models (the eval's classifiers)")
-    by_pair: dict[str, list[dict]] = defaultdict(list)
-    with open(table, newline="") as f:
-        for row in csv.DictReader(f):
-            if (row["method"] == args.method and row["moved"] == "True" and row["error_px"]
-                    and row["predicted_x"]):
-                by_pair[row["pair"]].append(row)
-    if not by_pair:
-        raise SystemExit(f"no moved markers of method {args.method!r} in {table}")
+    table, by_pair = moved_markers_by_pair(args.eval_out, args.method, args.as_found)
     pairs = {dp.name: dp for dp in discover_dataset(dataset_path(args.dataset))}
     print(f"machine: {machine()}; {table}, method {args.method}, {len(by_pair)} pairs, "
           f"window +-{args.radius} px")

@@ -34,12 +34,10 @@ truth, the photos side with the map against the marker.
 from __future__ import annotations
 
 import argparse
-import csv
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
-from _common import dataset_path, machine
+from _common import dataset_path, machine, moved_markers_by_pair
 from scipy.spatial import cKDTree
 
 from woolview.core.config import preset
@@ -143,17 +141,7 @@ def main() -> None:
                     help="the markers as found instead of the truth on the unmarked photos")
     ap.add_argument("--bin-size", type=int, default=8, help="SIFT cell width (dense.bin_size)")
     args = ap.parse_args()
-    table = args.eval_out / ("markers.csv" if args.as_found else "unmarked/markers.csv")
-    if not table.is_file():
-        raise SystemExit(f"no {table}; run woolview eval first")
-    by_pair: dict[str, list[dict]] = defaultdict(list)
-    with open(table, newline="") as f:
-        for row in csv.DictReader(f):
-            if (row["method"] == args.method and row["moved"] == "True" and row["error_px"]
-                    and row["predicted_x"]):
-                by_pair[row["pair"]].append(row)
-    if not by_pair:
-        raise SystemExit(f"no moved markers of method {args.method!r} in {table}")
+    table, by_pair = moved_markers_by_pair(args.eval_out, args.method, args.as_found)
     pairs = {dp.name: dp for dp in discover_dataset(dataset_path(args.dataset))}
     print(f"machine: {machine()}; {table}, method {args.method}, {len(by_pair)} pairs")
     rng = np.random.default_rng(0)

@@ -26,7 +26,7 @@ import numpy as np
 
 from .core.config import RegistrationConfig, SkirtingConfig, as_config
 from .core.errors import ConfigError, TooFewMatchesError
-from .core.progress import CancelArg, ProgressCallback, check_cancel, report, timed
+from .core.progress import CancelArg, ProgressCallback, timed
 from .core.types import Features, ImagePair, Matches
 from .deform import (
     ARAPDeformation,
