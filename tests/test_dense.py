@@ -11,6 +11,7 @@ from woolview.core.errors import Cancelled, ConfigError
 from woolview.core.progress import CancelToken
 from woolview.core.types import Matches
 from woolview.dense import (
+    MLPEnsemble,
     MLPWeights,
     coverage_mask,
     densify,
@@ -100,6 +101,50 @@ def test_model_file_round_trip_needs_no_pickle(tmp_path):
     assert back.meta == {"k": 5, "residual_scale": 12.0}
     x = np.random.default_rng(1).normal(0, 1, (50, 6)).astype(np.float32)
     np.testing.assert_array_equal(back.predict_proba(x), w.predict_proba(x))
+
+
+def test_ensemble_file_round_trip_gives_the_members_mean(tmp_path):
+    members = [_random_weights(seed=s) for s in (1, 2, 3)]
+    ens = MLPEnsemble(members, {"k": 5, "residual_scale": 12.0, "members": 3})
+    path = save_weights(tmp_path / "e.npz", ens)
+    with np.load(path, allow_pickle=False) as data:
+        assert str(data["format"]) == "woolview-dense-mlp/3" and int(data["members"]) == 3
+    back = load_weights(path)
+    assert isinstance(back, MLPEnsemble) and len(back.members) == 3
+    assert back.meta == ens.meta and back.n_inputs == 6
+    x = np.random.default_rng(4).normal(0, 1, (40, 6)).astype(np.float32)
+    each = np.stack([m.predict_proba(x) for m in members])
+    np.testing.assert_allclose(back.predict_proba(x), each.mean(0), rtol=1e-5, atol=1e-6)
+    # the members disagree, so the mean is none of them
+    assert np.abs(each - each.mean(0)).max() > 0.05
+    # members of different widths are evaluated one by one
+    wide = _random_weights(seed=4)
+    wide.layers = [(np.vstack([w, w[:3]]) if i == 0 else np.hstack([w, w[:, :3]]),
+                    np.concatenate([b, b[:3]]) if i == 0 else b)
+                   for i, (w, b) in enumerate(wide.layers)]
+    mixed = MLPEnsemble([members[0], wide], {"k": 5})
+    np.testing.assert_allclose(mixed.predict_proba(x),
+                               (members[0].predict_proba(x) + wide.predict_proba(x)) / 2,
+                               rtol=1e-12)
+
+
+def test_ensemble_members_must_take_the_same_inputs(tmp_path):
+    with pytest.raises(ValueError, match="different numbers of inputs"):
+        MLPEnsemble([_random_weights(6), _random_weights(7, meta={"k": 6})])
+    with pytest.raises(ValueError, match="at least one member"):
+        MLPEnsemble([])
+    path = save_weights(tmp_path / "e.npz", MLPEnsemble([_random_weights(seed=1),
+                                                         _random_weights(seed=2)], {"k": 5}))
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {f: data[f] for f in data.files}
+    arrays["m1_mean"] = arrays["m1_mean"][:5]  # a member with another width: damaged
+    np.savez(path, **arrays)
+    with pytest.raises(ConfigError, match="damaged"):
+        load_weights(path)
+    arrays["members"] = np.array(0)
+    np.savez(path, **arrays)
+    with pytest.raises(ConfigError, match="0 members"):
+        load_weights(path)
 
 
 @pytest.mark.parametrize("damage", ["truncated", "foreign", "meta", "shapes", "torch"])

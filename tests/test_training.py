@@ -117,6 +117,25 @@ def test_tiny_training_learns_separable_problem():
         torch.testing.assert_close(p, q)
 
 
+def test_ensemble_training_trains_one_mlp_per_seed():
+    from woolview.dense import MLPEnsemble
+    from woolview.training.dense import _train_classifier
+
+    X, y, groups = _separable(2000, 3)
+    kw = dict(val_fleeces=["f1"], epochs=4, lr=3e-3, batch=100, seed=5)
+    ens, hist = _train_classifier(X, y, groups, members=3, **kw)
+    assert isinstance(ens, MLPEnsemble) and ens.meta["seeds"] == [5, 6, 7]
+    singles = [train_mlp(X, y, groups, **{**kw, "seed": s})[0] for s in (5, 6, 7)]
+    val = groups == "f1"
+    each = np.stack([m.predict_proba(X[val]) for m in singles])
+    np.testing.assert_allclose(hist["val_scores"], each.mean(0), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(ens.predict_proba(X[val]), each.mean(0), rtol=1e-4, atol=1e-6)
+    assert hist["val_auc"] == pytest.approx(roc_auc(y[val], each.mean(0)))
+    assert len(hist["member_aucs"]) == 3
+    one, _ = _train_classifier(X, y, groups, members=1, **kw)
+    np.testing.assert_allclose(one.predict_proba(X[val]), each[0], rtol=1e-4, atol=1e-6)
+
+
 def test_train_cancel():
     X, y, groups = _separable(500, 1)
     token = CancelToken()

@@ -819,6 +819,9 @@ def train_dense(
     leave_one_out: bool = typer.Option(
         False, "--leave-one-out", help="also write one model per fleece trained without it "
         "(<stem>_without_<fleece>.npz), for eval --held-out-models"),
+    members: int = typer.Option(
+        1, min=1, help="MLPs per model, trained with seeds seed, seed+1, ...; the model's "
+        "inlier probability is their mean"),
     truth: str = typer.Option(
         "markers", help="markers: the markers as found; unmarked: moved onto the unmarked "
         "photos by the wool's flow around them"),
@@ -832,8 +835,8 @@ def train_dense(
 
     with _StageProgress(enabled=not quiet) as bar:
         metrics = train_dense_model(dataset, out, val_fleeces=held, epochs=epochs, seed=seed,
-                                    leave_one_out=leave_one_out, truth=truth,
-                                    command=" ".join(["woolview", "train-dense", *sys.argv[2:]]),
+                                    leave_one_out=leave_one_out, members=members,
+                                    truth=truth, command=" ".join(["woolview", "train-dense", *sys.argv[2:]]),
                                     progress=bar)
     auc = metrics.get("validation", {}).get("auc", metrics.get("auc"))
     out_console.print(f"wrote {out} (held-out AUC {auc})")

@@ -18,6 +18,8 @@ from .._lazy import lazy_getattr
 _LAZY = {
     "DescriptorField": ".descriptors",
     "DenseResult": ".growth",
+    "Classifier": ".model",
+    "MLPEnsemble": ".model",
     "MLPWeights": ".model",
     "held_out_model_path": ".model",
     "RESIDUAL_SCALE": ".features",

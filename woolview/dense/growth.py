@@ -57,7 +57,7 @@ from .candidates import search_candidates
 from .coverage import coverage_mask, dense_grid
 from .descriptors import DescriptorField, describe, describe_turned, descriptor_field
 from .features import RESIDUAL_SCALE, input_vector
-from .model import MLPWeights, load_weights
+from .model import Classifier, load_weights
 from .seeds import spread_out, wide_seeds
 from .taken import taken_by_others
 
@@ -136,7 +136,7 @@ class DenseResult:
         }
 
 
-def _model_settings(weights: MLPWeights, config: DenseConfig) -> tuple[float, int]:
+def _model_settings(weights: Classifier, config: DenseConfig) -> tuple[float, int]:
     """``(residual_scale, trim)`` of the model's inputs; checks ``k`` and the descriptor."""
     meta = weights.meta
     k = int(meta.get("k", config.k))
@@ -179,7 +179,7 @@ def densify(
     *,
     config: RegistrationConfig | None = None,
     deformation: Deformation | None = None,
-    weights: MLPWeights | None = None,
+    weights: Classifier | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelArg = None,
 ) -> DenseResult:
@@ -199,7 +199,7 @@ def densify(
     deformation : Deformation, optional
         With ``predict="deformation"``: the deformation of ``sparse`` to start
         from (fitted here when None). Not used otherwise.
-    weights : MLPWeights, optional
+    weights : MLPWeights or MLPEnsemble, optional
         A classifier already in memory (default: loaded from
         ``config.dense.model_path``, the shipped model when that is None).
     progress : callable(stage, fraction), optional

@@ -37,7 +37,7 @@ from ..filtering import arap_filter
 from .candidates import search_candidates
 from .descriptors import DescriptorField
 from .features import input_vector
-from .model import MLPWeights
+from .model import Classifier
 from .taken import taken_elsewhere
 
 __all__ = ["SeedResult", "spread_out", "wide_seeds"]
@@ -92,7 +92,7 @@ def wide_seeds(
     points: np.ndarray,
     centres: np.ndarray,
     allowed: np.ndarray,
-    weights: MLPWeights,
+    weights: Classifier,
     *,
     radius: int,
     step: int,
@@ -121,7 +121,7 @@ def wide_seeds(
         Predicted after positions (window centres).
     allowed : (H, W) bool
         After pixels a match may lie on.
-    weights : MLPWeights
+    weights : MLPWeights or MLPEnsemble
     radius, step : int
         Half-width and spacing of the wide window, px.
     ratio : float

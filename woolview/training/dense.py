@@ -46,7 +46,7 @@ from ..core.types import Matches
 from ..dense.candidates import _distances, _valid
 from ..dense.descriptors import DescriptorField, describe, descriptor_field
 from ..dense.features import RESIDUAL_SCALE, input_vector
-from ..dense.model import held_out_model_path, save_weights
+from ..dense.model import Classifier, MLPEnsemble, MLPWeights, held_out_model_path, save_weights
 from .mlp import DenseMLP, weights_of
 
 __all__ = [
@@ -606,6 +606,37 @@ def cross_validate_by_fleece(X: np.ndarray, y: np.ndarray, groups: np.ndarray, *
     return out
 
 
+def _train_classifier(X: np.ndarray, y: np.ndarray, groups: np.ndarray, *, members: int = 1,
+                      seed: int = 0, progress: ProgressCallback | None = None,
+                      **train_kw: Any) -> tuple[Classifier, dict[str, Any]]:
+    """One MLP (``members=1``) or an ensemble of ``members`` MLPs trained with seeds
+    ``seed, seed + 1, ...`` on the same samples, in numpy form.
+
+    The history is the first member's, with ``val_scores`` and ``val_auc`` the
+    ensemble's and ``seconds`` summed over the members.
+    """
+    if members < 1:
+        raise WoolviewError(f"an ensemble needs at least one member, got {members}")
+    trained: list[MLPWeights] = []
+    hists: list[dict[str, Any]] = []
+    for j in range(members):
+        step = None if progress is None else (
+            lambda stage, f, j=j: progress(stage, (j + f) / members))
+        model, h = train_mlp(X, y, groups, seed=seed + j, progress=step, **train_kw)
+        trained.append(weights_of(model))
+        hists.append(h)
+    hist = dict(hists[0])
+    if members == 1:
+        return trained[0], hist
+    scores = np.mean([h["val_scores"] for h in hists], axis=0)
+    hist.update(val_scores=scores,
+                val_auc=roc_auc(hist["val_y"], scores) if len(scores) else float("nan"),
+                member_aucs=[h["val_auc"] for h in hists],
+                seconds=sum(h["seconds"] for h in hists))
+    meta = {**trained[0].meta, "members": members, "seeds": [seed + j for j in range(members)]}
+    return MLPEnsemble(trained, meta), hist
+
+
 def _accuracy(y: np.ndarray, s: np.ndarray, t: float) -> dict[str, float]:
     y = np.asarray(y).astype(bool)
     p = np.asarray(s) >= t
@@ -638,12 +669,18 @@ def train_dense_model(
     hard_fraction: float = 0.5,
     hard_radius: tuple[float, float] = DEFAULT_HARD_RADIUS,
     leave_one_out: bool = False,
+    members: int = 1,
     truth: str = "markers",
     command: str | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelArg = None,
 ) -> dict[str, Any]:
     """Build the training set of a dataset, validate by fleece, train the final model.
+
+    With ``members`` > 1 every model (the validation run's, each left-out fleece's
+    and the final one) is an ensemble of that many MLPs trained on the same samples
+    with seeds ``seed, seed + 1, ...`` (:class:`woolview.dense.model.MLPEnsemble`);
+    the AUCs are the ensemble's.
 
     1. :func:`build_training_set` on every pair with marker images;
     2. a run holding out ``val_fleeces`` (default: the last fifth of the
@@ -686,10 +723,10 @@ def train_dense_model(
         cancel=cancel,
     )
     t_data = time.perf_counter() - t0
-    common = dict(epochs=epochs, lr=lr, batch=batch, seed=seed, hidden=hidden, cancel=cancel)
-    _, hist = train_mlp(X, y, groups, val_fleeces=val_fleeces,
-                        progress=sub("train-heldout"),
-                        **common)
+    common = dict(epochs=epochs, lr=lr, batch=batch, seed=seed, hidden=hidden,
+                  members=members, cancel=cancel)
+    _, hist = _train_classifier(X, y, groups, val_fleeces=val_fleeces,
+                                progress=sub("train-heldout"), **common)
     roc_path = out_path.with_name(out_path.stem + "_roc.png")
     auc = roc_curve_plot(hist["val_y"], hist["val_scores"], roc_path,
                          title=f"held out: {', '.join(hist['val_fleeces'])}")
@@ -712,17 +749,17 @@ def train_dense_model(
     if leave_one_out:
         for g in fleeces:
             check_cancel(cancel)
-            model, h = train_mlp(X, y, groups, val_fleeces=[g], progress=sub(f"without-{g}"),
-                                 **common)
+            model, h = _train_classifier(X, y, groups, val_fleeces=[g],
+                                         progress=sub(f"without-{g}"), **common)
             path = held_out_model_path(out_path, g)
-            save_weights(path, weights_of(model, {**meta, "trained_on": h["train_fleeces"],
-                                                  "heldout_fleeces": [g],
-                                                  "heldout_auc": h["val_auc"]}))
+            model.meta = {**meta, **model.meta, "trained_on": h["train_fleeces"],
+                          "heldout_fleeces": [g], "heldout_auc": h["val_auc"]}
+            save_weights(path, model)
             held_out_models[g] = {"model": path.name, "auc": h["val_auc"]}
-    final, fhist = train_mlp(X, y, groups, val_fleeces=[],
-                             progress=sub("train-final"),
-                             **common)
-    save_weights(out_path, weights_of(final, {**meta, "trained_on": fleeces}))
+    final, fhist = _train_classifier(X, y, groups, val_fleeces=[],
+                                     progress=sub("train-final"), **common)
+    final.meta = {**meta, **final.meta, "trained_on": fleeces}
+    save_weights(out_path, final)
     metrics: dict[str, Any] = {
         "model": out_path.name,
         "command": command,
@@ -741,7 +778,8 @@ def train_dense_model(
             "hard_radius_px": list(hard_radius), "truth": truth,
         },
         "training": {"epochs": epochs, "lr": lr, "batch": batch, "hidden": list(hidden),
-                     "optimizer": "Adam", "loss": "cross-entropy", "seed": seed},
+                     "optimizer": "Adam", "loss": "cross-entropy", "seed": seed,
+                     "members": members},
         "validation": {
             "train_fleeces": hist["train_fleeces"], "heldout_fleeces": hist["val_fleeces"],
             "n_train": hist["n_train"], "n_heldout": hist["n_val"], "auc": auc,
