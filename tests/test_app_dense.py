@@ -47,10 +47,13 @@ SAVED_XY_ATOL = 0.0
 REFIT_MAP_ATOL = 0.0
 """A reopened project's map against the pipeline's, px: the same correspondences
 give the same fit, bit for bit."""
-WARM_MAP_ATOL = 0.1
-"""After edits and their undo, px: the warm-started re-solve stops at the configured
-tolerance (``deform.tol`` 0.02 px, largest vertex step) from another start than a
-fresh fit does: measured max 0.027 px."""
+WARM_MAP_ATOL = 0.25
+"""After edits and their undo, px, anywhere on the map: the warm-started re-solve stops at
+the configured tolerance (``deform.tol`` 0.02 px, largest vertex step) from another start
+than a fresh fit does. Measured max 0.027 px with a one-MLP classifier, 0.11 px with the
+shipped three-member one."""
+WARM_MAP_P99 = 0.05
+"""The same, for 99 % of the map's pixels: measured 0.024 px."""
 
 
 @lru_cache(maxsize=1)
@@ -222,6 +225,8 @@ def test_edits_of_dense_rows_undo_and_redo(qtbot, window):
                                       err_msg=name)
     assert_same_correspondences(m.result.correspondences, ref.correspondences)
     assert map_difference(m.result, ref) < WARM_MAP_ATOL
+    d = np.hypot(m.result.map_x - ref.map_x, m.result.map_y - ref.map_y)
+    assert np.percentile(d[np.isfinite(d)], 99) < WARM_MAP_P99
 
     for _ in range(3):
         m.undo.redo()

@@ -820,7 +820,7 @@ def train_dense(
         False, "--leave-one-out", help="also write one model per fleece trained without it "
         "(<stem>_without_<fleece>.npz), for eval --held-out-models"),
     members: int = typer.Option(
-        1, min=1, help="MLPs per model, trained with seeds seed, seed+1, ...; the model's "
+        3, min=1, help="MLPs per model, trained with seeds seed, seed+1, ...; the model's "
         "inlier probability is their mean"),
     truth: str = typer.Option(
         "markers", help="markers: the markers as found; unmarked: moved onto the unmarked "

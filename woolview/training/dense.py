@@ -669,7 +669,7 @@ def train_dense_model(
     hard_fraction: float = 0.5,
     hard_radius: tuple[float, float] = DEFAULT_HARD_RADIUS,
     leave_one_out: bool = False,
-    members: int = 1,
+    members: int = 3,
     truth: str = "markers",
     command: str | None = None,
     progress: ProgressCallback | None = None,
@@ -677,10 +677,11 @@ def train_dense_model(
 ) -> dict[str, Any]:
     """Build the training set of a dataset, validate by fleece, train the final model.
 
-    With ``members`` > 1 every model (the validation run's, each left-out fleece's
-    and the final one) is an ensemble of that many MLPs trained on the same samples
-    with seeds ``seed, seed + 1, ...`` (:class:`woolview.dense.model.MLPEnsemble`);
-    the AUCs are the ensemble's.
+    Every model (the validation run's, each left-out fleece's and the final one) is
+    an ensemble of ``members`` MLPs (3 by default, as shipped) trained on the same
+    samples with seeds ``seed, seed + 1, ...``
+    (:class:`woolview.dense.model.MLPEnsemble`; ``members=1``: one MLP); the AUCs
+    are the ensemble's.
 
     1. :func:`build_training_set` on every pair with marker images;
     2. a run holding out ``val_fleeces`` (default: the last fifth of the
