@@ -157,8 +157,79 @@ def test_held_out_models_score_each_fleece_with_its_own(synthetic_dataset, tmp_p
         raise RuntimeError("not run")
 
     monkeypatch.setattr(runner, "run_method", record)
-    evaluate(pairs, ["dense"], held_out_models=base)
+    ev = evaluate(pairs, ["dense"], held_out_models=base)
     assert used == {dp.name: tmp_path / f"dense_mlp_without_{dp.fleece}.npz" for dp in pairs}
+    # the unreadable models are named in the report; their runs fail, the evaluation does not
+    cards = ev.classifiers["dense"]
+    assert set(cards) == {dp.fleece for dp in pairs}
+    assert all("cannot read dense model" in c["error"] for c in cards.values())
+    assert "unreadable" in runner.classifiers_markdown(ev)
+
+
+def test_report_names_the_classifiers_and_the_fleeces_they_saw(synthetic_dataset, tmp_path,
+                                                             monkeypatch):
+    import woolview.eval.runner as runner
+    from woolview.dense import MLPEnsemble, held_out_model_path, load_weights, save_weights
+
+    pairs = discover_dataset(synthetic_dataset)
+    fleeces = sorted({dp.fleece for dp in pairs})
+    assert fleeces == ["fleece00", "fleece01"]
+
+    def fail(spec, pair, masks=None, cancel=None, dense_model=None):
+        raise RuntimeError("not run")
+
+    monkeypatch.setattr(runner, "run_method", fail)
+    # the shipped classifier was trained on fleeces of these names: not held out
+    ev = evaluate(pairs, ["sparse", "dense", "dense:dense.k=5"])
+    assert set(ev.classifiers) == {"dense", "dense:dense.k=5"}
+    shipped = load_weights()
+    for fleece, c in ev.classifiers["dense"].items():
+        assert c["model"] == "shipped" and c["saw_fleece"] is True
+        assert c["members"] == (len(shipped.members) if isinstance(shipped, MLPEnsemble) else 1)
+    md = runner.classifiers_markdown(ev)
+    assert "Not held out: dense on fleece00; dense on fleece01;" in md
+    # held-out models, each trained without its fleece
+    base = tmp_path / "m.npz"
+    for f in fleeces:
+        other = [g for g in fleeces if g != f]
+        ens = MLPEnsemble(list(shipped.members) if isinstance(shipped, MLPEnsemble)
+                          else [shipped, shipped],
+                          {**shipped.meta, "trained_on": other, "heldout_auc": 0.99})
+        save_weights(held_out_model_path(base, f), ens)
+    ev = evaluate(pairs, ["dense"], held_out_models=base)
+    cards = ev.classifiers["dense"]
+    assert {f: (c["model"], c["saw_fleece"], c["trained_on"]) for f, c in cards.items()} == {
+        "fleece00": ("m_without_fleece00.npz", False, ["fleece01"]),
+        "fleece01": ("m_without_fleece01.npz", False, ["fleece00"])}
+    md = runner.classifiers_markdown(ev)
+    assert "Not held out" not in md and "| dense | fleece00 | m_without_fleece00.npz |" in md
+    assert runner.classifiers_markdown(evaluate(pairs, ["sparse"])) == ""
+
+
+def test_eval_command_says_when_dense_was_not_held_out(synthetic_dataset, tmp_path,
+                                                      monkeypatch):
+    import json
+
+    from typer.testing import CliRunner
+
+    import woolview.eval.runner as runner
+    from woolview.cli import app
+
+    real = runner.run_method
+
+    def dense_as_sparse(spec, pair, masks=None, cancel=None, dense_model=None):
+        return real("sparse", pair, masks, cancel)
+
+    monkeypatch.setattr(runner, "run_method", dense_as_sparse)
+    out = tmp_path / "report"
+    res = CliRunner().invoke(app, ["eval", str(synthetic_dataset), "-o", str(out), "-q",
+                                   "--methods", "dense", "--workers", "0", "--no-overlays"])
+    assert res.exit_code == 0, res.output
+    assert "not held out: the dense classifier was trained on fleece00, fleece01" in res.output
+    summary = (out / "summary.md").read_text()
+    assert "### Dense classifiers" in summary and "Not held out" in summary
+    pooled = json.loads((out / "pooled.json").read_text())
+    assert pooled["dense_classifiers"]["dense"]["fleece00"]["saw_fleece"] is True
 
 
 def test_report_and_cli(synthetic_dataset, tmp_path):

@@ -707,6 +707,12 @@ def eval_(
     if any("moved_median_interval_px" in s for s in results["methods"].values()):
         out_console.print("(in brackets: where 95 % of the figures lie when the pairs are drawn "
                           "again; summary.md gives the changes between methods)")
+    seen = sorted({f for cards in results.get("dense_classifiers", {}).values()
+                   for f, c in cards.items() if c.get("saw_fleece")})
+    if seen:
+        out_console.print(f"not held out: the dense classifier was trained on {', '.join(seen)}; "
+                          "--held-out-models scores each fleece with one trained without it",
+                          markup=False)
     if all(s["failed"] >= s["pairs"] for s in results["methods"].values()):
         n = len(found)
         _fail(f"no method succeeded on {'the pair' if n == 1 else f'any of the {n} pairs'}; "

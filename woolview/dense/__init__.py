@@ -23,6 +23,7 @@ _LAZY = {
     "MLPWeights": ".model",
     "held_out_model_path": ".model",
     "RESIDUAL_SCALE": ".features",
+    "classifier_card": ".model",
     "coverage_mask": ".coverage",
     "dense_grid": ".coverage",
     "densify": ".growth",

@@ -31,7 +31,8 @@ from ..core.atomic import atomic_write_bytes
 from ..core.errors import ConfigError
 
 __all__ = ["FORMAT", "FORMAT_ENSEMBLE", "Classifier", "MLPEnsemble", "MLPWeights",
-           "held_out_model_path", "load_weights", "save_weights", "shipped_weights_path"]
+           "classifier_card", "held_out_model_path", "load_weights", "save_weights",
+           "shipped_weights_path"]
 
 FORMAT = "woolview-dense-mlp/2"
 FORMAT_ENSEMBLE = "woolview-dense-mlp/3"
@@ -287,3 +288,25 @@ def held_out_model_path(model_path: str | Path, group: str) -> Path:
     ``<stem>_without_<group>.npz`` (``woolview train-dense --leave-one-out``)."""
     model_path = Path(model_path)
     return model_path.with_name(f"{model_path.stem}_without_{group}.npz")
+
+
+def classifier_card(path: str | Path | None = None) -> dict[str, Any]:
+    """What a model file is, for a report: ``model`` (the file's name, ``"shipped"`` for
+    the shipped one), ``members`` (MLPs averaged), ``trained_on`` (fleeces, where its
+    metadata says), ``heldout_auc`` and ``heldout_fleeces`` (the AUC of its training's
+    validation run, on those fleeces).
+
+    Raises
+    ------
+    ConfigError
+        As :func:`load_weights`.
+    """
+    weights = load_weights(path)
+    members = len(weights.members) if isinstance(weights, MLPEnsemble) else 1
+    trained = weights.meta.get("trained_on")
+    auc = weights.meta.get("heldout_auc")
+    held = weights.meta.get("heldout_fleeces")
+    return {"model": "shipped" if path is None else Path(path).name, "members": members,
+            "trained_on": sorted(str(f) for f in trained) if isinstance(trained, list) else None,
+            "heldout_auc": float(auc) if isinstance(auc, (int, float)) else None,
+            "heldout_fleeces": [str(f) for f in held] if isinstance(held, list) else None}

@@ -17,6 +17,7 @@ from .plots import added_matches_figure, correspondence_bars, marker_error_overl
 from .runner import (
     Evaluation,
     ProgressFn,
+    classifiers_markdown,
     evaluate,
     markers_csv,
     per_fleece_markdown,
@@ -41,6 +42,8 @@ def write_evaluation(evaluation: Evaluation, out: str | Path, *, title: str,
     md = summary_markdown(evaluation, title)
     if len({r.pair for r in evaluation.runs}) > 1:
         md += "\n" + per_fleece_markdown(evaluation)
+    if evaluation.classifiers:
+        md += "\n" + classifiers_markdown(evaluation)
     violin_plot(evaluation, out / "violin_moved.png", moved_only=True)
     violin_plot(evaluation, out / "violin_all.png", moved_only=False)
     if overlays:
@@ -124,6 +127,8 @@ def run_report(
     res = write_evaluation(main, out, title="Methods, pooled over all pairs", overlays=overlays)
     sections.append(res["summary"])
     results = {"methods": res["pooled"]}
+    if main.classifiers:
+        results["dense_classifiers"] = main.classifiers
     if "pooled_unmarked" in res:
         results["methods_unmarked_photos"] = res["pooled_unmarked"]
     for name in ablations:

@@ -15,7 +15,8 @@ import numpy as np
 from ..core.errors import Cancelled, WoolviewError
 from ..core.progress import CancelArg
 from ..core.types import ImagePair
-from ..dense.model import held_out_model_path
+from ..core.errors import ConfigError
+from ..dense.model import classifier_card, held_out_model_path
 from ..executor import Executor, SerialExecutor, current_cancel, failure_message
 from ..io.dataset import DatasetPair
 from ..markers.match import MarkerCorrespondences
@@ -34,7 +35,7 @@ from .markers_error import (
     shortfall,
     summarise,
 )
-from .methods import MaskCache, run_method, validate_spec
+from .methods import MaskCache, method_config, run_method, validate_spec
 from .metrics import error_stats
 
 
@@ -73,6 +74,9 @@ class Evaluation:
     """Per pair, the marker truth moved onto the unmarked photos."""
     unmarked_shifts: dict[str, dict[str, float]] = field(default_factory=dict)
     """Per pair, how far the markers moved: see :func:`marker_truth_task`."""
+    classifiers: dict[str, dict[str, dict]] = field(default_factory=dict)
+    """Per method that densifies and per fleece, the dense classifier that scored it
+    (:func:`dense_classifiers`)."""
 
     @property
     def has_unmarked(self) -> bool:
@@ -332,7 +336,65 @@ def evaluate(
                       {dp.name: truths[dp.name] for dp in pairs if dp.name in truths},
                       {p.name: p for p in pairs},
                       {dp.name: unmarked[dp.name] for dp in pairs if dp.name in unmarked},
-                      {dp.name: shifts[dp.name] for dp in pairs if dp.name in shifts})
+                      {dp.name: shifts[dp.name] for dp in pairs if dp.name in shifts},
+                      dense_classifiers(pairs, methods, held_out_models))
+
+
+def dense_classifiers(pairs: list[DatasetPair], methods: list[str],
+                      held_out_models: str | Path | None = None) -> dict[str, dict[str, dict]]:
+    """Per method that densifies and per fleece of ``pairs``, the classifier that scores
+    it: :func:`woolview.dense.classifier_card` of the fleece's held-out model, else of the
+    method's ``dense.model_path`` (the shipped one when unset), with ``saw_fleece`` where
+    the model's metadata says it was trained on that fleece. A model that cannot be read
+    gives its ``error`` (its runs fail with it)."""
+    out: dict[str, dict[str, dict]] = {}
+    fleeces = sorted({dp.fleece for dp in pairs})
+    for m in methods:
+        cfg = method_config(m)
+        if cfg is None or not cfg.densify:
+            continue
+        out[m] = {}
+        for fleece in fleeces:
+            path = (held_out_model_path(held_out_models, fleece) if held_out_models is not None
+                    else cfg.dense.model_path)
+            try:
+                card = classifier_card(path)
+            except ConfigError as exc:
+                out[m][fleece] = {"model": "shipped" if path is None else Path(path).name,
+                                  "error": str(exc)}
+                continue
+            trained = card["trained_on"]
+            out[m][fleece] = {**card, "saw_fleece": None if trained is None else fleece in trained}
+    return out
+
+
+def classifiers_markdown(evaluation: Evaluation) -> str:
+    """The dense classifiers that scored each fleece, and which fleeces one of them saw
+    in training (empty where no method densifies)."""
+    if not evaluation.classifiers:
+        return ""
+    lines = ["### Dense classifiers", "",
+             "| method | fleece | classifier | MLPs | trained on | its training's held-out AUC |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    seen: list[str] = []
+    for m, cards in evaluation.classifiers.items():
+        for fleece, c in cards.items():
+            if "error" in c:
+                lines.append(f"| {m} | {fleece} | {c['model']} | unreadable: "
+                             f"{' '.join(c['error'].split())} | | |")
+                continue
+            trained = ", ".join(c["trained_on"]) if c["trained_on"] else "(not recorded)"
+            auc = "" if c["heldout_auc"] is None else f"{c['heldout_auc']:.4f}"
+            if auc and c.get("heldout_fleeces"):
+                auc += f" on {', '.join(c['heldout_fleeces'])}"
+            lines.append(f"| {m} | {fleece} | {c['model']} | {c['members']} | {trained} | {auc} |")
+            if c.get("saw_fleece"):
+                seen.append(f"{m} on {fleece}")
+    if seen:
+        lines += ["", f"Not held out: {'; '.join(seen)} scored by a classifier trained on "
+                  "that fleece (`--held-out-models` scores each fleece with one trained "
+                  "without it)."]
+    return "\n".join(lines) + "\n"
 
 
 CSV_FIELDS = [
