@@ -43,6 +43,11 @@ DEFORM_HELP: dict[str, str] = {
 SPACING_HELP = ("Mesh spacing: the distance between the vertices of the ARAP mesh, in "
                 "before-photo pixels. Smaller follows finer bends and tears, but every "
                 "solve (and each re-solve while you edit) takes longer.")
+CLASSIFIER_HELP = ("Dense classifier: the trained model that accepts or rejects the dense "
+                   "correspondences (the dense and physics presets). 'shipped' is the one "
+                   "woolview comes with; 'Other file…' takes a .npz written by "
+                   "woolview train-dense.")
+CLASSIFIER_UNUSED_HELP = "Only the dense and physics presets use a dense classifier."
 PRESET_BOX_HELP = ("Preset: a named set of stage settings (the thesis's variants, and flow). "
                    "Choosing one replaces the settings below; changing those afterwards keeps "
                    "the rest.")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import get_args
 
 from PySide6.QtCore import Qt, Signal
@@ -32,6 +33,8 @@ from ..core.config import (
 )
 from ..core.tables import LAYERS
 from .help_texts import (
+    CLASSIFIER_HELP,
+    CLASSIFIER_UNUSED_HELP,
     DEFORM_HELP,
     DETECTOR_HELP,
     FILTER_HELP,
@@ -193,11 +196,20 @@ def _combo(items: list[str], help_of: dict[str, str], tip: str) -> QComboBox:
     return box
 
 
+SHIPPED_CLASSIFIER = "shipped"
+CHOOSE_CLASSIFIER = "Other file…"
+
+
 class RunPanel(QWidget):
-    """Preset or stages, Run and Cancel, progress."""
+    """Preset or stages, the dense classifier, Run and Cancel, progress.
+
+    Choosing "Other file…" in the classifier box emits :attr:`classifierFileRequested`;
+    the controller asks for the file and shows it with :meth:`set_classifier`.
+    """
 
     runRequested = Signal()
     cancelRequested = Signal()
+    classifierFileRequested = Signal()
 
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
@@ -214,18 +226,29 @@ class RunPanel(QWidget):
         self.spacing.setSingleStep(4)
         self.spacing.setSuffix(" px")
         self.spacing.setToolTip(SPACING_HELP)
+        self.classifier = QComboBox()
+        self.classifier.addItem(SHIPPED_CLASSIFIER, None)
+        self.classifier.setItemData(0, "The classifier woolview comes with",
+                                    Qt.ItemDataRole.ToolTipRole)
+        self.classifier.addItem(CHOOSE_CLASSIFIER, CHOOSE_CLASSIFIER)
+        self.classifier.setItemData(1, "A .npz written by woolview train-dense",
+                                    Qt.ItemDataRole.ToolTipRole)
+        self.classifier.setToolTip(CLASSIFIER_HELP)
+        self._classifier_index = 0
+        self.classifier.activated.connect(self._classifier_activated)
         grid = QGridLayout()
         grid.setContentsMargins(0, 0, 0, 0)
         grid.setHorizontalSpacing(6)
         grid.setVerticalSpacing(3)
         for r, c, text, w in ((0, 0, "Preset", self.preset), (1, 0, "Detector", self.detector),
                               (1, 2, "Filter", self.filter), (2, 0, "Deform", self.deform),
-                              (2, 2, "Mesh", self.spacing)):
+                              (2, 2, "Mesh", self.spacing), (0, 2, "Classifier", self.classifier)):
             label = QLabel(text)
             label.setToolTip(w.toolTip())
             label.setBuddy(w)
             grid.addWidget(label, r, c)
-            grid.addWidget(w, r, c + 1, 1, 3 if (r, c) == (0, 0) else 1)
+            grid.addWidget(w, r, c + 1)
+        self.classifier_label = label
         grid.setColumnStretch(1, 1)
         grid.setColumnStretch(3, 1)
         self.run_button = QPushButton("Run  (Ctrl+R)")
@@ -253,13 +276,57 @@ class RunPanel(QWidget):
         lay.addLayout(buttons)
         lay.addWidget(self.progress)
         lay.addWidget(self.stage)
-        self.preset.currentTextChanged.connect(lambda name: self.set_config(preset(name)))
+        self.preset.currentTextChanged.connect(self._preset_chosen)
         self.set_config(preset("sparse"))
+
+    def _preset_chosen(self, name: str) -> None:
+        keep = self.classifier_path()
+        self.set_config(preset(name))
+        self.set_classifier(keep)
+
+    def _classifier_activated(self, index: int) -> None:
+        if self.classifier.itemData(index) == CHOOSE_CLASSIFIER:
+            self.classifier.setCurrentIndex(self._classifier_index)
+            self.classifierFileRequested.emit()
+        else:
+            self._classifier_index = index
+
+    def classifier_path(self) -> Path | None:
+        """The chosen dense classifier's file; None for the shipped one."""
+        data = self.classifier.itemData(self._classifier_index)
+        return None if data is None else Path(data)
+
+    def set_classifier(self, path: str | Path | None, description: str = "") -> None:
+        """Choose the dense classifier in ``path`` (None: the shipped one), adding it to
+        the box with ``description`` as its tooltip."""
+        if path is None:
+            index = 0
+        else:
+            key = str(path)
+            index = next((i for i in range(1, self.classifier.count() - 1)
+                          if self.classifier.itemData(i) == key), -1)
+            if index < 0:
+                index = self.classifier.count() - 1
+                self.classifier.insertItem(index, Path(key).name, key)
+            tip = key if not description else f"{key}\n{description}"
+            self.classifier.setItemData(index, tip, Qt.ItemDataRole.ToolTipRole)
+        self._classifier_index = index
+        self.classifier.setCurrentIndex(index)
+
+    def _show_classifier_use(self) -> None:
+        used = self._base.densify
+        self.classifier.setEnabled(used)
+        self.classifier_label.setEnabled(used)
+        tip = CLASSIFIER_HELP if used else f"{CLASSIFIER_HELP}\n{CLASSIFIER_UNUSED_HELP}"
+        self.classifier.setToolTip(tip)
+        self.classifier_label.setToolTip(tip)
 
     def set_config(self, cfg: RegistrationConfig) -> None:
         """Show ``cfg``; :meth:`config` gives it back with the panel's choices on top
         (a project's or a caller's settings the panel has no control for are kept)."""
         self._base = cfg
+        self.set_classifier(cfg.dense.model_path)
+        self._show_classifier_use()
         for combo, value in ((self.detector, cfg.features.detector),
                              (self.filter, cfg.filter.method), (self.deform, cfg.deform.method)):
             combo.blockSignals(True)
@@ -273,20 +340,26 @@ class RunPanel(QWidget):
 
     def config(self) -> RegistrationConfig:
         """The settings shown: the last :meth:`set_config` (or chosen preset) with
-        the detector, filter, deformation and mesh spacing of the panel (choosing
-        a preset replaces the rest)."""
-        return self._base.with_overrides({
+        the detector, filter, deformation, mesh spacing and, where the preset
+        densifies, the dense classifier of the panel (choosing a preset replaces the
+        rest)."""
+        overrides: dict[str, object] = {
             "features.detector": self.detector.currentText(),
             "filter.method": self.filter.currentText(),
             "deform.method": self.deform.currentText(),
             "deform.mesh_spacing": self.spacing.value(),
-        })
+        }
+        if self._base.densify:
+            path = self.classifier_path()
+            overrides["dense.model_path"] = None if path is None else str(path)
+        return self._base.with_overrides(overrides)
 
     def set_running(self, running: bool) -> None:
         self.run_button.setEnabled(not running)
         self.cancel_button.setEnabled(running)
         for w in (self.preset, self.detector, self.filter, self.deform, self.spacing):
             w.setEnabled(not running)
+        self.classifier.setEnabled(not running and self._base.densify)
 
     def set_progress(self, fraction: float, text: str) -> None:
         self.progress.setValue(int(round(1000 * max(0.0, min(1.0, fraction)))))

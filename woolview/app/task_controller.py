@@ -9,11 +9,14 @@ and applies their results to the :class:`~.model.SessionModel`; other parts
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from PySide6.QtCore import QObject, Signal
 
 from ..core.config import RegistrationConfig
+from ..core.errors import ConfigError
+from ..dense.model import classifier_card
 from ..core.tables import MatchTable
 from ..fitting import FIT_STAGES, RegistrationResult, added_correspondences
 from ..pipeline import run_stages
@@ -24,10 +27,20 @@ from .prompts import Prompts
 from .status_line import StatusLine
 from .workers import Task, TaskFn, TaskRunner
 
-__all__ = ["RUN_TASKS", "TaskController", "overall_fraction"]
+__all__ = ["RUN_TASKS", "TaskController", "describe_classifier", "overall_fraction"]
 
 RUN_TASKS = ("run", "refit")
 """Tasks that replace the session's registration (one at a time; Cancel stops them)."""
+
+
+def describe_classifier(card: dict[str, Any]) -> str:
+    """``3 MLPs, trained on fleece00, fleece01``: a :func:`~woolview.dense.classifier_card`
+    in words."""
+    n = card["members"]
+    text = f"{n} MLP{'s' if n != 1 else ''}"
+    if card.get("trained_on"):
+        text += f", trained on {', '.join(card['trained_on'])}"
+    return text
 
 
 def overall_fraction(stages: tuple[str, ...], stage: str, fraction: float) -> float | None:
@@ -69,6 +82,7 @@ class TaskController(QObject):
         self.prompts = prompts
         self.runner = TaskRunner(self)
         self.run_task: Task | None = None
+        run_panel.classifierFileRequested.connect(self.choose_classifier)
 
     @property
     def running(self) -> bool:
@@ -78,6 +92,22 @@ class TaskController(QObject):
     def in_flight(self, name: str | None = None) -> list[Task]:
         """The tasks still going (of ``name``, or all)."""
         return self.runner.running(name)
+
+    def choose_classifier(self) -> Path | None:
+        """Ask for a dense classifier file; the run panel shows it when it can be read
+        (else an error says why and the choice stays as it was)."""
+        path = self.prompts.choose_open_file("Dense classifier",
+                                             "Dense classifiers (*.npz);;All files (*)")
+        if path is None:
+            return None
+        try:
+            card = classifier_card(path)
+        except ConfigError as exc:
+            self.prompts.show_error("Cannot use this classifier", str(exc))
+            return None
+        self.run_panel.set_classifier(path, describe_classifier(card))
+        self.status.message(f"Dense classifier: {path.name}", 4000)
+        return path
 
     # --- runs and re-fits
 

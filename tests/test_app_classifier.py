@@ -1,0 +1,127 @@
+"""The run panel's dense classifier: the shipped one or a file from ``train-dense``,
+used by the presets that densify, checked when chosen, kept across presets that use it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pytestqt")
+
+from woolview.app.main_window import MainWindow  # noqa: E402
+from woolview.app.panels import CHOOSE_CLASSIFIER, SHIPPED_CLASSIFIER, RunPanel  # noqa: E402
+from woolview.core.config import preset  # noqa: E402
+from woolview.dense import MLPEnsemble, load_weights, save_weights  # noqa: E402
+
+SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
+
+pytestmark = pytest.mark.filterwarnings("ignore:dense model was trained:UserWarning")
+
+# the sample pair at half the rig's resolution, as in tests/test_app_dense.py
+DENSE = preset("dense").with_overrides({f"dense.{k}": v for k, v in {
+    "grid_step": 6, "cover_radius": 8.0, "bin_size": 4, "search_radius": 16, "search_step": 2,
+    "seed_rounds": 0, "max_points": 1000}.items()})
+
+
+@pytest.fixture(autouse=True)
+def _state_dir(tmp_path, monkeypatch):
+    monkeypatch.setenv("WOOLVIEW_STATE_DIR", str(tmp_path / "state"))
+
+
+def own_classifier(path: Path) -> Path:
+    """Two of the shipped classifier's MLPs as a file of its own."""
+    shipped = load_weights()
+    members = shipped.members[:2] if isinstance(shipped, MLPEnsemble) else [shipped, shipped]
+    return save_weights(path, MLPEnsemble(list(members), {**shipped.meta,
+                                                          "trained_on": ["fleece07"]}))
+
+
+def test_panel_uses_the_classifier_only_where_the_preset_densifies(qtbot, tmp_path):
+    panel = RunPanel()
+    qtbot.addWidget(panel)
+    assert not panel.classifier.isEnabled()  # sparse
+    assert panel.classifier.currentText() == SHIPPED_CLASSIFIER
+    panel.preset.setCurrentText("dense")
+    assert panel.classifier.isEnabled() and panel.config().dense.model_path is None
+    path = tmp_path / "mine.npz"
+    panel.set_classifier(path, "2 MLPs")
+    assert panel.classifier.currentText() == "mine.npz"
+    assert panel.config().dense.model_path == path
+    # a preset that densifies keeps it; one that does not ignores it
+    panel.preset.setCurrentText("physics")
+    assert panel.config().dense.model_path == path
+    panel.preset.setCurrentText("sparse")
+    assert not panel.classifier.isEnabled()
+    assert panel.config() == preset("sparse")
+    panel.preset.setCurrentText("dense")
+    assert panel.config().dense.model_path == path
+    # choosing it again adds no second entry; the shipped one is still there
+    panel.set_classifier(path)
+    assert [panel.classifier.itemText(i) for i in range(panel.classifier.count())] == [
+        SHIPPED_CLASSIFIER, "mine.npz", CHOOSE_CLASSIFIER]
+    panel.set_classifier(None)
+    assert panel.config() == preset("dense")
+    # a configuration that names a classifier (a project's) shows it
+    panel.set_config(preset("dense").with_overrides({"dense.model_path": str(path)}))
+    assert panel.classifier.currentText() == "mine.npz"
+    panel.set_running(True)
+    assert not panel.classifier.isEnabled()
+    panel.set_running(False)
+    assert panel.classifier.isEnabled()
+
+
+def test_choosing_other_file_asks_the_controller_and_keeps_the_choice(qtbot):
+    panel = RunPanel()
+    qtbot.addWidget(panel)
+    panel.preset.setCurrentText("dense")
+    asked = []
+    panel.classifierFileRequested.connect(lambda: asked.append(True))
+    panel.classifier.activated.emit(panel.classifier.findText(CHOOSE_CLASSIFIER))
+    assert asked == [True]
+    assert panel.classifier.currentText() == SHIPPED_CLASSIFIER
+    assert panel.classifier_path() is None
+
+
+@pytest.fixture
+def window(qtbot):
+    w = MainWindow(confirm=False, autosave_seconds=3600)
+    qtbot.addWidget(w)
+    w.resize(1400, 900)
+    w.show()
+    qtbot.waitExposed(w)
+    yield w
+    w.close()
+
+
+def test_a_chosen_classifier_is_checked_and_used_by_the_run(qtbot, window, tmp_path):
+    errors = []
+    window.prompts.show_error = lambda title, text, details="": errors.append((title, text))
+    bad = tmp_path / "broken.npz"
+    bad.write_bytes(b"not a model")
+    window.prompts.choose_open_file = lambda *a, **k: bad
+    assert window.tasks.choose_classifier() is None
+    assert errors and errors[0][0] == "Cannot use this classifier"
+    assert "cannot read dense model" in errors[0][1]
+    assert window.run_panel.classifier_path() is None
+
+    good = own_classifier(tmp_path / "mine.npz")
+    window.prompts.choose_open_file = lambda *a, **k: good
+    assert window.open_pair(SAMPLE / "before.png", SAMPLE / "after.png", name="sample")
+    with qtbot.waitSignal(window.taskFinished, timeout=20000):  # marker detection
+        pass
+    window.run_panel.set_config(DENSE)
+    panel = window.run_panel
+    panel.classifier.activated.emit(panel.classifier.findText(CHOOSE_CLASSIFIER))
+    assert panel.classifier_path() == good
+    index = panel.classifier.currentIndex()
+    assert "2 MLPs, trained on fleece07" in panel.classifier.itemData(index, 3)  # tooltip
+    with qtbot.waitSignal(window.runFinished, timeout=60000) as blocker:
+        window.start_run()
+    assert blocker.args == ["finished"]
+    assert window.model.session.config.dense.model_path == good
+    result = window.model.result
+    assert result.config.dense.model_path == good
+    assert (result.correspondences.origin == "dense").sum() > 0
+    assert np.isfinite(result.map_x).any()
