@@ -125,3 +125,12 @@ def test_a_chosen_classifier_is_checked_and_used_by_the_run(qtbot, window, tmp_p
     assert result.config.dense.model_path == good
     assert (result.correspondences.origin == "dense").sum() > 0
     assert np.isfinite(result.map_x).any()
+    # the project keeps it: reopened, the panel shows it again
+    project = tmp_path / "p.woolview"
+    assert window.save_project(project)
+    assert window.close_session()
+    window.run_panel.set_config(preset("sparse"))
+    with qtbot.waitSignal(window.runFinished, timeout=30000):  # the re-fit
+        assert window.open_project(project)
+    assert window.model.session.config.dense.model_path == good
+    assert panel.classifier_path() == good and panel.classifier.currentText() == "mine.npz"
