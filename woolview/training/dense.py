@@ -756,7 +756,9 @@ def train_dense_model(
             model.meta = {**meta, **model.meta, "trained_on": h["train_fleeces"],
                           "heldout_fleeces": [g], "heldout_auc": h["val_auc"]}
             save_weights(path, model)
-            held_out_models[g] = {"model": path.name, "auc": h["val_auc"]}
+            held_out_models[g] = {"model": path.name, "auc": h["val_auc"],
+                                  **({"member_aucs": h["member_aucs"]}
+                                     if "member_aucs" in h else {})}
     final, fhist = _train_classifier(X, y, groups, val_fleeces=[],
                                      progress=sub("train-final"), **common)
     final.meta = {**meta, **final.meta, "trained_on": fleeces}
@@ -790,6 +792,7 @@ def train_dense_model(
             "final_train_loss": hist["train_loss"][-1] if hist["train_loss"] else None,
             "final_val_loss": hist["val_loss"][-1] if hist["val_loss"] else None,
             "roc_png": roc_path.name,
+            **({"member_aucs": hist["member_aucs"]} if "member_aucs" in hist else {}),
         },
         "final_model": {"train_fleeces": fhist["train_fleeces"], "n_train": fhist["n_train"],
                         "final_train_loss": fhist["train_loss"][-1]},
