@@ -10,12 +10,10 @@ import pytest
 
 pytest.importorskip("pytestqt")
 
-from woolview.app.main_window import MainWindow  # noqa: E402
+from tests.test_app_helpers import SAMPLE, _state_dir, window  # noqa: E402,F401
 from woolview.app.panels import CHOOSE_CLASSIFIER, SHIPPED_CLASSIFIER, RunPanel  # noqa: E402
 from woolview.core.config import preset  # noqa: E402
 from woolview.dense import MLPEnsemble, load_weights, save_weights  # noqa: E402
-
-SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
 
 pytestmark = pytest.mark.filterwarnings("ignore:dense model was trained:UserWarning")
 
@@ -23,11 +21,6 @@ pytestmark = pytest.mark.filterwarnings("ignore:dense model was trained:UserWarn
 DENSE = preset("dense").with_overrides({f"dense.{k}": v for k, v in {
     "grid_step": 6, "cover_radius": 8.0, "bin_size": 4, "search_radius": 16, "search_step": 2,
     "seed_rounds": 0, "max_points": 1000}.items()})
-
-
-@pytest.fixture(autouse=True)
-def _state_dir(tmp_path, monkeypatch):
-    monkeypatch.setenv("WOOLVIEW_STATE_DIR", str(tmp_path / "state"))
 
 
 def own_classifier(path: Path) -> Path:
@@ -82,17 +75,6 @@ def test_choosing_other_file_asks_the_controller_and_keeps_the_choice(qtbot):
     assert asked == [True]
     assert panel.classifier.currentText() == SHIPPED_CLASSIFIER
     assert panel.classifier_path() is None
-
-
-@pytest.fixture
-def window(qtbot):
-    w = MainWindow(confirm=False, autosave_seconds=3600)
-    qtbot.addWidget(w)
-    w.resize(1400, 900)
-    w.show()
-    qtbot.waitExposed(w)
-    yield w
-    w.close()
 
 
 def test_a_chosen_classifier_is_checked_and_used_by_the_run(qtbot, window, tmp_path):
