@@ -50,10 +50,16 @@ def test_panel_uses_the_classifier_only_where_the_preset_densifies(qtbot, tmp_pa
     assert panel.config() == preset("sparse")
     panel.preset.setCurrentText("dense")
     assert panel.config().dense.model_path == path
+    # a long name keeps its end, where the files of one training differ
+    long = tmp_path / "dense_mlp_without_fleece02.npz"
+    panel.set_classifier(long)
+    assert panel.classifier.currentText() == "dense…fleece02.npz"
+    assert panel.config().dense.model_path == long
+    panel.set_classifier(path)
     # choosing it again adds no second entry; the shipped one is still there
     panel.set_classifier(path)
     assert [panel.classifier.itemText(i) for i in range(panel.classifier.count())] == [
-        SHIPPED_CLASSIFIER, "mine.npz", CHOOSE_CLASSIFIER]
+        SHIPPED_CLASSIFIER, "mine.npz", "dense…fleece02.npz", CHOOSE_CLASSIFIER]
     panel.set_classifier(None)
     assert panel.config() == preset("dense")
     # a configuration that names a classifier (a project's) shows it

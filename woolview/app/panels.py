@@ -196,6 +196,14 @@ def _combo(items: list[str], help_of: dict[str, str], tip: str) -> QComboBox:
     return box
 
 
+def _middle_elided(text: str, most: int = 18) -> str:
+    """``text``, or its first 5 and last characters around an ellipsis where it is longer
+    than ``most`` (files of one training differ at the end: ``…_without_fleece02.npz``)."""
+    if len(text) <= most:
+        return text
+    return f"{text[:5]}…{text[-(most - 6):]}"
+
+
 SHIPPED_CLASSIFIER = "shipped"
 CHOOSE_CLASSIFIER = "Other file…"
 
@@ -307,7 +315,7 @@ class RunPanel(QWidget):
                           if self.classifier.itemData(i) == key), -1)
             if index < 0:
                 index = self.classifier.count() - 1
-                self.classifier.insertItem(index, Path(key).name, key)
+                self.classifier.insertItem(index, _middle_elided(Path(key).name), key)
             tip = key if not description else f"{key}\n{description}"
             self.classifier.setItemData(index, tip, Qt.ItemDataRole.ToolTipRole)
         self._classifier_index = index
