@@ -840,10 +840,10 @@ def train_dense(
     from .training.dense import train_dense_model
 
     with _StageProgress(enabled=not quiet) as bar:
+        command = " ".join(["woolview", "train-dense", *sys.argv[2:]])
         metrics = train_dense_model(dataset, out, val_fleeces=held, epochs=epochs, seed=seed,
                                     leave_one_out=leave_one_out, members=members,
-                                    truth=truth, command=" ".join(["woolview", "train-dense", *sys.argv[2:]]),
-                                    progress=bar)
+                                    truth=truth, command=command, progress=bar)
     auc = metrics.get("validation", {}).get("auc", metrics.get("auc"))
     out_console.print(f"wrote {out} (held-out AUC {auc})")
     lofo = metrics.get("leave_one_fleece_out")

@@ -16,8 +16,8 @@ from PySide6.QtCore import QObject, Signal
 
 from ..core.config import RegistrationConfig
 from ..core.errors import ConfigError
-from ..dense.model import classifier_card
 from ..core.tables import MatchTable
+from ..dense.model import classifier_card
 from ..fitting import FIT_STAGES, RegistrationResult, added_correspondences
 from ..pipeline import run_stages
 from . import jobs

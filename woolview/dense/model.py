@@ -86,7 +86,8 @@ class MLPEnsemble:
     Attributes
     ----------
     members : list of MLPWeights
-        All take the same inputs.
+        All take the same inputs. Their layers are stacked once, when the ensemble
+        is made: make a new ensemble rather than change them.
     meta : dict
         As :attr:`MLPWeights.meta`, for the ensemble.
     """
