@@ -13,6 +13,7 @@ from woolview.core.types import Matches
 from woolview.dense import (
     MLPEnsemble,
     MLPWeights,
+    classifier_info,
     coverage_mask,
     densify,
     input_vector,
@@ -216,6 +217,9 @@ def test_densify_adds_accurate_matches_outside_coverage(dense_run):
     assert np.all(m.score >= min(cfg.threshold, cfg.seed_threshold))
     assert 1 <= len(res.seeds) <= cfg.seed_rounds
     assert res.summary()["seeds"] == sum(s["seeds"] for s in res.seeds)
+    about = res.summary()["classifier"]  # what judged the candidates, for report.json
+    assert about == {"model": "shipped", **classifier_info(load_weights())}
+    assert about["members"] >= 1 and "fleece00" in about["trained_on"]
     assert res.summary()["seeds_taken"] == sum(s["taken"] for s in res.seeds)
     assert calls[0] == ("dense", 0.0) and calls[-1] == ("dense", 1.0)
 

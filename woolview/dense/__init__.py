@@ -24,6 +24,7 @@ _LAZY = {
     "held_out_model_path": ".model",
     "RESIDUAL_SCALE": ".features",
     "classifier_card": ".model",
+    "classifier_info": ".model",
     "coverage_mask": ".coverage",
     "dense_grid": ".coverage",
     "densify": ".growth",

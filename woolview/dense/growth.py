@@ -39,6 +39,7 @@ import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -57,7 +58,7 @@ from .candidates import search_candidates
 from .coverage import coverage_mask, dense_grid
 from .descriptors import DescriptorField, describe, describe_turned, descriptor_field
 from .features import RESIDUAL_SCALE, input_vector
-from .model import Classifier, load_weights
+from .model import Classifier, classifier_info, load_weights
 from .seeds import spread_out, wide_seeds
 from .taken import taken_by_others
 
@@ -104,6 +105,9 @@ class DenseResult:
         Matches the growth accepted but dropped at the end because other wool's
         correspondences took their after place (:mod:`woolview.dense.taken`; not in
         ``matches``).
+    classifier : dict
+        The classifier that judged the candidates: ``model`` (its file's name,
+        ``"shipped"``) and :func:`woolview.dense.model.classifier_info`.
     """
 
     matches: Matches
@@ -117,6 +121,7 @@ class DenseResult:
     pruned: int = 0
     seeds: list[dict[str, Any]] = field(default_factory=list)
     taken: int = 0
+    classifier: dict[str, Any] = field(default_factory=dict)
 
     def all_matches(self, sparse: Matches) -> Matches:
         """``sparse`` followed by the added matches."""
@@ -132,6 +137,7 @@ class DenseResult:
             "seeds": sum(r["seeds"] for r in self.seeds),
             "seeds_taken": sum(r["taken"] for r in self.seeds),
             "taken": self.taken,
+            "classifier": self.classifier,
             "seconds": {k: round(v, 4) for k, v in self.timings.items()},
         }
 
@@ -226,6 +232,10 @@ def densify(
     report(progress, STAGE, 0.0)
     if weights is None:
         weights = load_weights(cfg.model_path)
+        name = "shipped" if cfg.model_path is None else Path(cfg.model_path).name
+    else:
+        name = "given"
+    about = {"model": name, **classifier_info(weights)}
     c0, trim = _model_settings(weights, cfg)
     before_mask = np.asarray(before_mask, bool)
     after_mask = np.asarray(after_mask, bool)
@@ -244,7 +254,8 @@ def densify(
     if len(pts) > cfg.max_points:
         step = int(np.ceil(cfg.grid_step * np.sqrt(len(pts) / cfg.max_points)))
         pts = dense_grid(before_mask, step, exclude=covered)
-    empty = DenseResult(Matches.empty("dense"), 0, 0, len(pts), [], covered, timings)
+    empty = DenseResult(Matches.empty("dense"), 0, 0, len(pts), [], covered, timings,
+                        classifier=about)
     if len(pts) == 0:
         timings["total"] = time.perf_counter() - t_start
         report(progress, STAGE, 1.0)
@@ -413,7 +424,7 @@ def densify(
     report(progress, STAGE, 1.0)
     return DenseResult(added, counters["classified"], len(added), n_pts, steps, covered, timings,
                        st.inputs if st.inputs is not None else np.empty((0, cfg.k + 1), np.float32),
-                       counters["dropped"], seed_log, counters["taken"])
+                       counters["dropped"], seed_log, counters["taken"], about)
 
 
 class _Front:

@@ -31,7 +31,7 @@ from ..core.atomic import atomic_write_bytes
 from ..core.errors import ConfigError
 
 __all__ = ["FORMAT", "FORMAT_ENSEMBLE", "Classifier", "MLPEnsemble", "MLPWeights",
-           "classifier_card", "held_out_model_path", "load_weights", "save_weights",
+           "classifier_card", "classifier_info", "held_out_model_path", "load_weights", "save_weights",
            "shipped_weights_path"]
 
 FORMAT = "woolview-dense-mlp/2"
@@ -302,12 +302,17 @@ def classifier_card(path: str | Path | None = None) -> dict[str, Any]:
     ConfigError
         As :func:`load_weights`.
     """
-    weights = load_weights(path)
+    return {"model": "shipped" if path is None else Path(path).name,
+            **classifier_info(load_weights(path))}
+
+
+def classifier_info(weights: Classifier) -> dict[str, Any]:
+    """:func:`classifier_card` of a classifier in memory, without its file's name."""
     members = len(weights.members) if isinstance(weights, MLPEnsemble) else 1
     trained = weights.meta.get("trained_on")
     auc = weights.meta.get("heldout_auc")
     held = weights.meta.get("heldout_fleeces")
-    return {"model": "shipped" if path is None else Path(path).name, "members": members,
+    return {"members": members,
             "trained_on": sorted(str(f) for f in trained) if isinstance(trained, list) else None,
             "heldout_auc": float(auc) if isinstance(auc, (int, float)) else None,
             "heldout_fleeces": [str(f) for f in held] if isinstance(held, list) else None}
