@@ -109,6 +109,7 @@ def test_a_chosen_classifier_is_checked_and_used_by_the_run(qtbot, window, tmp_p
         window.start_run()
     assert blocker.args == ["finished"]
     assert window.model.session.config.dense.model_path == good
+    assert window.run_panel.stage.text().endswith("(classifier mine.npz)")
     result = window.model.result
     assert result.config.dense.model_path == good
     assert (result.correspondences.origin == "dense").sum() > 0

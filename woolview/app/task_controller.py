@@ -169,9 +169,12 @@ class TaskController(QObject):
         self.model.mark_dirty()
         self._show_timings(result, "Run")
         added = ", ".join(added_correspondences(result.correspondences.counts(), result.stages))
+        model = (result.stages.get("dense") or {}).get("classifier", {}).get("model")
         self.run_panel.set_progress(1.0, f"Done: {int(result.inliers.sum())} of "
                                          f"{len(result.putative)} matches kept"
-                                         + (f", {added}" if added else ""))
+                                         + (f", {added}" if added else "")
+                                         + (f" (classifier {model})"
+                                            if model not in (None, "shipped") else ""))
 
     def apply_refit(self, result: RegistrationResult) -> None:
         """Make a re-fit's result the session's (the table stays as it is); the
