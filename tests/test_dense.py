@@ -148,6 +148,14 @@ def test_ensemble_members_must_take_the_same_inputs(tmp_path):
         load_weights(path)
 
 
+def test_a_file_that_is_no_archive_is_refused_without_pickle_advice(tmp_path):
+    path = tmp_path / "notes.npz"
+    path.write_text("# some notes, not a model\n")
+    with pytest.raises(ConfigError, match="it is not an .npz archive") as err:
+        load_weights(path)
+    assert "pickle" not in str(err.value)
+
+
 @pytest.mark.parametrize("damage", ["truncated", "foreign", "meta", "shapes", "torch"])
 def test_damaged_model_files_give_a_clear_error(tmp_path, damage):
     path = save_weights(tmp_path / "m.npz", _random_weights())

@@ -183,6 +183,13 @@ def _read_member(path: Path, data: Any, files: set[str], prefix: str) -> MLPWeig
 
 def _read(path: Path) -> Classifier:
     try:
+        with open(path, "rb") as f:
+            is_zip = f.read(4) == b"PK\x03\x04"
+    except OSError as exc:
+        raise ConfigError(f"cannot read dense model {path}: {exc}") from None
+    if not is_zip:  # np.load would take it for a pickle and say how to load it unsafely
+        raise ConfigError(f"cannot read dense model {path}: it is not an .npz archive")
+    try:
         with np.load(path, allow_pickle=False) as data:
             files = set(data.files)
             fmt = str(data["format"]) if "format" in files else None
