@@ -243,3 +243,10 @@ def test_register_says_how_much_of_the_line_is_unsure():
         "by hand, ")
     del summary["stages"]["physics"]
     assert "simulation" not in summary_line("p", summary)
+    # a classifier other than the shipped one is named after the counts
+    summary["stages"]["dense"]["classifier"] = {"model": "shipped", "members": 3}
+    assert "classifier" not in summary_line("p", summary)
+    summary["stages"]["dense"]["classifier"] = {"model": "mine.npz", "members": 1}
+    assert summary_line("p", summary).startswith(
+        "p: 90/100 matches kept + 0 grown + 7 from the flow + 2 placed by hand "
+        "(classifier mine.npz), 10.0% of the fleece removed")

@@ -262,9 +262,10 @@ def register(
 
 def summary_line(name: str, summary: dict) -> str:
     """The one line ``register`` prints about a result (``RegistrationResult.summary()``):
-    matches (those the dense stage grew and the refinement's flow added apart), removed
-    share, the skirting line and how much of it is unsure, seconds."""
-    from .fitting import added_correspondences
+    matches (those the dense stage grew and the refinement's flow added apart, and the
+    classifier where it is not the shipped one), removed share, the skirting line and how
+    much of it is unsure, seconds."""
+    from .fitting import added_correspondences, classifier_note
 
     c = summary["counts"]
     stages = summary.get("stages", {})
@@ -273,6 +274,7 @@ def summary_line(name: str, summary: dict) -> str:
     unsure = (stages.get("confidence") or {}).get("skirting_line_low_fraction")
     doubt = (f" ({100 * unsure:.0f}% of it unsure: dashed in overlay.png)"
              if isinstance(unsure, float) and unsure > 0 else "")
+    plus += classifier_note(stages)
     return (f"{name}: {c['kept_matches']}/{c['putative_matches']} matches kept{plus}, "
             f"{100 * c['removed_fraction']:.1f}% of the fleece removed, "
             f"skirting line {c['skirting_line_length_px']:.0f} px{doubt}, "

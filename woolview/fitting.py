@@ -47,6 +47,7 @@ __all__ = [
     "MappedWool",
     "RegistrationResult",
     "added_correspondences",
+    "classifier_note",
     "correspondence_weights",
     "fit",
     "fit_and_map",
@@ -166,6 +167,14 @@ class RegistrationResult:
             "total_seconds": round(sum(self.timings.values()), 4),
             "config": self.config.model_dump(mode="json"),
         }
+
+
+def classifier_note(stages: Mapping[str, dict]) -> str:
+    """`` (classifier NAME)`` where the dense stage's candidates were judged by a
+    classifier other than the shipped one (``stages["dense"]["classifier"]``), else
+    ``""``: the command line and the desktop app end a run's line with it."""
+    model = ((stages.get("dense") or {}).get("classifier") or {}).get("model")
+    return f" (classifier {model})" if model not in (None, "shipped") else ""
 
 
 def added_correspondences(by_origin: Mapping[str, int], stages: Mapping[str, dict]) -> list[str]:

@@ -18,7 +18,7 @@ from ..core.config import RegistrationConfig
 from ..core.errors import ConfigError
 from ..core.tables import MatchTable
 from ..dense.model import classifier_card
-from ..fitting import FIT_STAGES, RegistrationResult, added_correspondences
+from ..fitting import FIT_STAGES, RegistrationResult, added_correspondences, classifier_note
 from ..pipeline import run_stages
 from . import jobs
 from .model import SessionModel
@@ -169,12 +169,10 @@ class TaskController(QObject):
         self.model.mark_dirty()
         self._show_timings(result, "Run")
         added = ", ".join(added_correspondences(result.correspondences.counts(), result.stages))
-        model = (result.stages.get("dense") or {}).get("classifier", {}).get("model")
         self.run_panel.set_progress(1.0, f"Done: {int(result.inliers.sum())} of "
                                          f"{len(result.putative)} matches kept"
                                          + (f", {added}" if added else "")
-                                         + (f" (classifier {model})"
-                                            if model not in (None, "shipped") else ""))
+                                         + classifier_note(result.stages))
 
     def apply_refit(self, result: RegistrationResult) -> None:
         """Make a re-fit's result the session's (the table stays as it is); the
