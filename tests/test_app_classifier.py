@@ -10,17 +10,12 @@ import pytest
 
 pytest.importorskip("pytestqt")
 
-from tests.test_app_helpers import SAMPLE, _state_dir, window  # noqa: E402,F401
+from tests.test_app_helpers import DENSE, SAMPLE, _state_dir, window  # noqa: E402,F401
 from woolview.app.panels import CHOOSE_CLASSIFIER, SHIPPED_CLASSIFIER, RunPanel  # noqa: E402
 from woolview.core.config import preset  # noqa: E402
 from woolview.dense import MLPEnsemble, load_weights, save_weights  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore:dense model was trained:UserWarning")
-
-# the sample pair at half the rig's resolution, as in tests/test_app_dense.py
-DENSE = preset("dense").with_overrides({f"dense.{k}": v for k, v in {
-    "grid_step": 6, "cover_radius": 8.0, "bin_size": 4, "search_radius": 16, "search_step": 2,
-    "seed_rounds": 0, "max_points": 1000}.items()})
 
 
 def own_classifier(path: Path) -> Path:

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import shutil
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +16,13 @@ pytest.importorskip("pytestqt")
 
 from PySide6.QtCore import Qt  # noqa: E402
 
+from tests.test_app_helpers import (  # noqa: E402,F401  (fixtures)
+    DENSE,
+    SAMPLE,
+    _state_dir,
+    wait_final_solve,
+    window,
+)
 from woolview import project as pj  # noqa: E402
 from woolview.app import commands as cmd  # noqa: E402
 from woolview.app.main_window import MainWindow  # noqa: E402
@@ -30,17 +36,8 @@ from woolview.pipeline import (
     run_stages,  # noqa: E402
 )
 
-SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
-
 # the shipped classifier was trained on 8 px SIFT cells; these half-resolution runs use 4 px
 pytestmark = pytest.mark.filterwarnings("ignore:dense model was trained:UserWarning")
-
-# the sample pair is at half the rig's resolution: dense lengths halved as in
-# tests/test_dense.py (HALF_RES); no seeding rounds and a thinned grid keep a run
-# near 2 s of CPU (about 500 dense matches, more than layers.DENSE_LAYER)
-DENSE = preset("dense").with_overrides({f"dense.{k}": v for k, v in {
-    "grid_step": 6, "cover_radius": 8.0, "bin_size": 4, "search_radius": 16, "search_step": 2,
-    "seed_rounds": 0, "max_points": 1000}.items()})
 
 SAVED_XY_ATOL = 0.0
 """Project files keep coordinates at full precision (``MatchTable.to_json``), px."""
@@ -69,28 +66,6 @@ def dense_reference() -> RegistrationResult:
     from woolview.pipeline import register
 
     return register(sample_pair(), DENSE)
-
-
-@pytest.fixture(autouse=True)
-def _state_dir(tmp_path, monkeypatch):
-    monkeypatch.setenv("WOOLVIEW_STATE_DIR", str(tmp_path / "state"))
-
-
-@pytest.fixture
-def window(qtbot):
-    w = MainWindow(confirm=False, autosave_seconds=3600)
-    qtbot.addWidget(w)
-    w.resize(1400, 900)
-    w.show()
-    qtbot.waitExposed(w)
-    yield w
-    w.close()
-
-
-def wait_final_solve(qtbot, w: MainWindow, timeout: int = 20000) -> None:
-    m = w.model
-    qtbot.waitUntil(lambda: m.output is not None and not m.output.preview
-                    and m.output.generation == m._generation and m.solve_idle, timeout=timeout)
 
 
 def open_with_dense_result(qtbot, w: MainWindow) -> RegistrationResult:

@@ -19,6 +19,13 @@ from woolview.core.config import preset  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "sample_data"
 
+# the sample pair is at half the rig's resolution: dense lengths halved as in
+# tests/test_dense.py (HALF_RES); no seeding rounds and a thinned grid keep a run
+# near 2 s of CPU (about 500 dense matches, more than layers.DENSE_LAYER)
+DENSE = preset("dense").with_overrides({f"dense.{k}": v for k, v in {
+    "grid_step": 6, "cover_radius": 8.0, "bin_size": 4, "search_radius": 16, "search_step": 2,
+    "seed_rounds": 0, "max_points": 1000}.items()})
+
 
 @lru_cache(maxsize=1)
 def sample_result():
