@@ -217,8 +217,7 @@ class PhysicsConfig(_Stage):
     """Physics correspondences from a simulated pull (thesis ch. 5, fig. 5.1).
 
     Experimental: on the shared fleeces held out from the material fit they leave the
-    marker error at the torn edge where ``dense`` has it (README, "Material fit and
-    physics correspondences").
+    marker error at the torn edge where ``dense`` has it (docs/physics.md).
 
     The defaults are those the shipped material was fitted with (particles, pull
     speed, fibre clusters): a material is fitted at one resolution and pull speed and
@@ -397,7 +396,7 @@ and where the fit is unsure the map follows a local spline through the matches
 growth of chapter 4 + the photometric refinement in two passes (:class:`RefineConfig`);
 ``physics`` =
 ``dense`` + correspondences from the simulated pull of chapter 5 (experimental:
-see the README's measurements)."""
+see docs/physics.md)."""
 
 
 def _set_dotted(data: dict, key: str, value: Any) -> None:

@@ -20,7 +20,7 @@ evaluated on nodes :data:`NODE_PX` apart and interpolated bilinearly, the same f
 :meth:`SplineBlend.transform` and :meth:`SplineBlend.dense_map`.
 
 Measured on the 15 shared pairs (``woolview eval`` with each fleece's dense classifier
-trained without it; the README gives the command): ``dense`` moved-marker p90 23.9 ->
+trained without it; docs/accuracy.md gives the command): ``dense`` moved-marker p90 23.9 ->
 21.7 px as found and 21.8 -> 18.2 px on the unmarked photos, the median unchanged
 (9.1, 5.1 -> 5.2 px); ``sparse`` (its filter then judging matches by 8 neighbours)
 49.9 -> 48.8 and 47.7 -> 43.4 px; generated pairs unchanged.
