@@ -8,7 +8,7 @@ from woolview.core.config import preset
 from woolview.core.errors import Cancelled, TooFewMatchesError
 from woolview.core.progress import CancelToken
 from woolview.core.types import Matches
-from woolview.deform import model_of
+from woolview.deform import SplineBlend, layer_of, model_of
 from woolview.demo import _truth_from_pair, BundledSample, evaluate_on_sample
 from woolview.io import pair_from_arrays
 from woolview.pipeline import OPTIONAL_STAGES, STAGES, register
@@ -138,8 +138,10 @@ def test_dense_preset_honours_the_configured_model(method):
         "dense.seed_rounds": 0})
     r = register(sp.image_pair(), cfg)
     assert model_of(r.deformation).name == method
-    assert r.summary()["deformation"] == f"{method}+spline"  # the presets' spline blend
-    assert r.summary()["spline_blend"] == r.deformation.notes
+    # the presets' spline blend, then the stretch into the gaps beside the tear
+    assert r.summary()["deformation"] == f"{method}+spline+gap"
+    assert r.summary()["spline_blend"] == layer_of(r.deformation, SplineBlend).notes
+    assert r.summary()["gap_stretch"] == r.deformation.notes
     assert len(r.dense_matches) > 0
     assert set(r.correspondences.origin) == {"sparse", "dense"}
     assert r.confidence is not None and "refine" in r.stages  # with the flow term

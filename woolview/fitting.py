@@ -31,13 +31,16 @@ from .core.types import Features, ImagePair, Matches
 from .deform import (
     ARAPDeformation,
     Deformation,
+    GapStretch,
     IdentityDeformation,
     SplineBlend,
     blend_spline,
     fit_affine,
     fit_arap,
+    layer_of,
     model_of,
     stretch_at_tear,
+    stretch_gaps,
 )
 from .segment import fleece_masks
 from .skirting import line_length, removed_mask, skirting_line, warp_to_before
@@ -161,8 +164,9 @@ class RegistrationResult:
                 "skirting_line_length_px": line_length(self.skirting_line),
             },
             "stages": self.stages,
-            **({"spline_blend": self.deformation.notes}
-               if isinstance(self.deformation, SplineBlend) else {}),
+            **{key: layer.notes for key, layer in (
+                ("spline_blend", layer_of(self.deformation, SplineBlend)),
+                ("gap_stretch", layer_of(self.deformation, GapStretch))) if layer is not None},
             "seconds": {k: round(v, 4) for k, v in self.timings.items()},
             "total_seconds": round(sum(self.timings.values()), 4),
             "config": self.config.model_dump(mode="json"),
@@ -338,12 +342,14 @@ def fit_and_map(
     an ARAP fit is first mapped coarsely and fitted again with the cells near its
     removed wool free to stretch (:func:`woolview.deform.stretch_at_tear`). With
     ``deform.unsure_spline`` the map then follows a local spline through the
-    correspondences where the fit is unsure (:func:`woolview.deform.blend_spline`).
+    correspondences where the fit is unsure (:func:`woolview.deform.blend_spline`), and
+    with ``deform.tear_gap_stretch`` it stretches on into the gaps beside the tear that no
+    correspondence holds (:func:`woolview.deform.stretch_gaps`).
 
     Parameters are those of :func:`fit_deformation` and :func:`map_wool`;
-    ``stretch=False`` leaves the second fit and the spline out (a quick preview), and
-    ``disagreement`` (the photometric refinement's, optional) joins the confidence
-    that places the spline.
+    ``stretch=False`` leaves the second fit, the spline and the gaps' stretch out (a
+    quick preview), and ``disagreement`` (the photometric refinement's, optional) joins
+    the confidence that places the spline.
     """
     t = {} if timings is None else timings
     with timed(t, "deform", progress, cancel):
@@ -369,6 +375,16 @@ def fit_and_map(
                                 scale=_ZONE_SCALE, cancel=cancel).removed
             deformation = blend_spline(deformation, p, q, before_mask,
                                        disagreement=disagreement, removed=gone)
+        dc = config.deform
+        if stretch and dc.tear_gap_stretch != 1.0 and not isinstance(deformation,
+                                                                    IdentityDeformation):
+            coarse = map_wool(deformation, before_mask, after_mask, config.skirting,
+                              scale=_ZONE_SCALE, cancel=cancel)
+            deformation = stretch_gaps(
+                deformation, _usable(correspondences, config)[0], coarse.map_x, coarse.map_y,
+                coarse.removed, after_mask, stretch=dc.tear_gap_stretch,
+                support_px=dc.tear_gap_support_px, band_px=dc.tear_gap_band_px,
+                scale=coarse.scale)
     wool = map_wool(deformation, before_mask, after_mask, config.skirting, scale=scale,
                     timings=t, progress=progress, cancel=cancel)
     return deformation, wool

@@ -98,6 +98,15 @@ class DeformConfig(_Stage):
     unsure_spline: bool = Field(
         False, description="where the fit is unsure (confidence below 0.5), the map follows a "
                            "local thin-plate spline through the correspondences")
+    tear_gap_stretch: float = Field(
+        1.0, ge=1.0, le=4.0,
+        description="within tear_gap_band_px of the removed wool, a point further than "
+                    "tear_gap_support_px from every correspondence is carried this many times "
+                    "as far from where its nearest correspondence went (1: off)")
+    tear_gap_support_px: float = Field(
+        16.0, ge=0.0, le=1024.0, description="a correspondence this close holds the wool, px")
+    tear_gap_band_px: float = Field(
+        250.0, ge=0.0, le=4096.0, description="the stretch applies this close to removed wool, px")
     iterations: int = Field(100, ge=1, le=1000, description="max local-global / Gauss-Newton iterations")
     tol: float = Field(0.05, gt=0.0, description="ARAP stop: largest vertex step, px")
     tps_smoothing: float = Field(10.0, ge=0.0, le=1e12)
@@ -371,6 +380,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "filter.method": "arap",
         "deform.method": "arap",
         "deform.unsure_spline": True,
+        "deform.tear_gap_stretch": 2.0,
         "densify": True,
         "refine": True,
         "flow.passes": 2,
@@ -379,6 +389,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "filter.method": "arap",
         "deform.method": "arap",
         "deform.unsure_spline": True,
+        "deform.tear_gap_stretch": 2.0,
         "densify": True,
         "simulate": True,
         "refine": True,
@@ -393,7 +404,8 @@ and where the fit is unsure the map follows a local spline through the matches
 (:mod:`woolview.deform.spline_blend`; in ``flow``, ``dense`` and ``physics`` too);
 ``flow`` = ``sparse`` + the photometric refinement in one pass (:class:`RefineConfig`);
 ``dense`` = SIFT + ARAP filter (one round) + ARAP deformation + the sparse-to-dense
-growth of chapter 4 + the photometric refinement in two passes (:class:`RefineConfig`);
+growth of chapter 4 + the photometric refinement in two passes (:class:`RefineConfig`),
+the wool in the gaps beside the tear stretched on by 2 (:mod:`woolview.deform.gap_stretch`);
 ``physics`` =
 ``dense`` + correspondences from the simulated pull of chapter 5 (experimental:
 see docs/physics.md)."""

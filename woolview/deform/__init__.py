@@ -13,7 +13,9 @@ from __future__ import annotations
 from .._lazy import lazy_getattr
 from .affine import AffineDeformation, fit_affine
 from .base import Deformation, IdentityDeformation
-from .spline_blend import SplineBlend, blend_spline, model_of
+from .corrected import CorrectedDeformation, layer_of, model_of
+from .gap_stretch import GapStretch, stretch_gaps
+from .spline_blend import SplineBlend, blend_spline
 
 _LAZY = {
     "ARAPDeformation": ".arap",
@@ -33,8 +35,10 @@ __all__ = [
     "ARAPDeformation",
     "ARAPSolver",
     "AffineDeformation",
+    "CorrectedDeformation",
     "Deformation",
     "EmbeddedDeformation",
+    "GapStretch",
     "GridMesh",
     "IdentityDeformation",
     "SplineBlend",
@@ -46,8 +50,10 @@ __all__ = [
     "fit_embedded_deformation",
     "fit_tps",
     "grid_mesh",
+    "layer_of",
     "model_of",
     "stretch_at_tear",
+    "stretch_gaps",
 ]
 
 __getattr__ = lazy_getattr(__name__, _LAZY)

@@ -34,11 +34,12 @@ import cv2
 import numpy as np
 
 from .base import Deformation
+from .corrected import CorrectedDeformation, layer_of, model_of
 from .local_tps import local_thin_plate_spline
 from .support import CELL_PX, LOW_CONFIDENCE, fit_support, flow_consistency
 
 __all__ = ["NEIGHBOURS", "NODE_PX", "REACH_PX", "THIN_PX", "SplineBlend",
-           "blend_spline", "model_of"]
+           "blend_spline", "layer_of", "model_of"]
 
 NEIGHBOURS = 32
 """Correspondences each spline evaluation is fitted to."""
@@ -52,7 +53,7 @@ NODE_PX = 16
 """Spacing of the nodes the correction is evaluated on, px."""
 
 
-class SplineBlend(Deformation):
+class SplineBlend(CorrectedDeformation):
     """A deformation model whose map follows a local spline where the fit is unsure.
 
     Built by :func:`blend_spline`. ``model`` is the fitted deformation (an ARAP one
@@ -72,29 +73,7 @@ class SplineBlend(Deformation):
         when none was made.
     """
 
-    def __init__(self, model: Deformation, correction: np.ndarray, node_px: int,
-                 notes: dict) -> None:
-        self.model = model
-        self.correction = np.asarray(correction, np.float32)
-        self.node_px = int(node_px)
-        self.notes = dict(notes)
-        self.name = f"{model.name}+spline"
-
-    def _correction_at(self, xy: np.ndarray) -> np.ndarray:
-        """The correction, bilinear between nodes (the edge nodes' beyond them)."""
-        g = xy / self.node_px
-        _, ny, nx = self.correction.shape
-        x0 = np.clip(np.floor(g[:, 0]).astype(np.int64), 0, nx - 2)
-        y0 = np.clip(np.floor(g[:, 1]).astype(np.int64), 0, ny - 2)
-        fx = np.clip(g[:, 0] - x0, 0.0, 1.0)[None]
-        fy = np.clip(g[:, 1] - y0, 0.0, 1.0)[None]
-        c = self.correction
-        return ((c[:, y0, x0] * (1 - fx) + c[:, y0, x0 + 1] * fx) * (1 - fy)
-                + (c[:, y0 + 1, x0] * (1 - fx) + c[:, y0 + 1, x0 + 1] * fx) * fy).T
-
-    def transform(self, xy: np.ndarray) -> np.ndarray:
-        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        return self.model.transform(xy) + self._correction_at(xy)
+    layer = "spline"
 
     def dense_map(self, shape, mask=None, *, scale: int = 1, step: int = 4):
         map_x, map_y = self.model.dense_map(shape, mask, scale=scale, step=step)
@@ -127,11 +106,6 @@ def _interpolation_matrix(g: np.ndarray, n: int) -> np.ndarray:
     m[rows, i0] = 1.0 - f
     m[rows, i0 + 1] += f
     return m
-
-
-def model_of(deformation: Deformation) -> Deformation:
-    """The fitted model under a :class:`SplineBlend` (the deformation itself otherwise)."""
-    return deformation.model if isinstance(deformation, SplineBlend) else deformation
 
 
 def blend_spline(model: Deformation, before_xy: np.ndarray, after_xy: np.ndarray,
