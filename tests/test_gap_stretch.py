@@ -69,6 +69,26 @@ def test_kept_wool_is_stretched_no_further_than_the_after_fleece():
     assert unbounded.transform(kept)[:, 0].max() > 400.0
 
 
+def test_wool_inwards_of_held_wool_gives_up_its_stretch_too():
+    """With ``spread_px`` the wool just inwards of the held wool is stretched less, so the
+    held wool does not pile up at the edge: the map stays ordered and spaced there."""
+    p, model, mask, removed, mx, my = _setup()
+    after = np.zeros((H, W), bool)
+    after[:, :380] = True
+    kw = dict(stretch=1.75, support_px=16.0, band_px=250.0)
+    piled = stretch_gaps(model, p, mx, my, removed, after, **kw)
+    spread = stretch_gaps(model, p, mx, my, removed, after, spread_px=32.0, **kw)
+    inwards = np.array([[284.0, 124.0]])  # its own stretched place is on the after fleece
+    full = piled.transform(inwards)[0, 0] - model.transform(inwards)[0, 0]
+    less = spread.transform(inwards)[0, 0] - model.transform(inwards)[0, 0]
+    assert full == pytest.approx(0.75 * (284.0 - 196.0 - 16.0), abs=0.5)
+    assert 0.0 < less < full - 5.0
+    row = np.column_stack([np.arange(200.0, 356.0, 4.0), np.full(39, 124.0)])
+    xs = spread.transform(row)[:, 0]
+    assert xs.max() < 380.5 and np.all(np.diff(xs) > 0.5)  # no two places run together
+    assert np.diff(piled.transform(row)[:, 0]).min() < 0.5  # where the piled ones do
+
+
 def test_the_stretch_fades_out_past_the_band():
     p, model, mask, removed, mx, my = _setup(x_support=100.0, x_removed=440)
     gap = stretch_gaps(model, p, mx, my, removed, AFTER, stretch=2.0, support_px=16.0, band_px=150.0)

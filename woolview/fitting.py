@@ -384,7 +384,7 @@ def fit_and_map(
                 deformation, _usable(correspondences, config)[0], coarse.map_x, coarse.map_y,
                 coarse.removed, after_mask, stretch=dc.tear_gap_stretch,
                 support_px=dc.tear_gap_support_px, band_px=dc.tear_gap_band_px,
-                scale=coarse.scale)
+                spread_px=dc.tear_gap_spread_px, scale=coarse.scale)
     wool = map_wool(deformation, before_mask, after_mask, config.skirting, scale=scale,
                     timings=t, progress=progress, cancel=cancel)
     return deformation, wool

@@ -107,6 +107,10 @@ class DeformConfig(_Stage):
         16.0, ge=0.0, le=1024.0, description="a correspondence this close holds the wool, px")
     tear_gap_band_px: float = Field(
         250.0, ge=0.0, le=4096.0, description="the stretch applies this close to removed wool, px")
+    tear_gap_spread_px: float = Field(
+        0.0, ge=0.0, le=1024.0,
+        description="wool this close inwards of wool the stretch would carry off the after "
+                    "fleece gives up as much of its stretch, px (0: only that wool)")
     iterations: int = Field(100, ge=1, le=1000, description="max local-global / Gauss-Newton iterations")
     tol: float = Field(0.05, gt=0.0, description="ARAP stop: largest vertex step, px")
     tps_smoothing: float = Field(10.0, ge=0.0, le=1e12)
@@ -381,6 +385,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "deform.method": "arap",
         "deform.unsure_spline": True,
         "deform.tear_gap_stretch": 2.0,
+        "deform.tear_gap_spread_px": 16.0,
         "densify": True,
         "refine": True,
         "flow.passes": 2,
@@ -390,6 +395,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "deform.method": "arap",
         "deform.unsure_spline": True,
         "deform.tear_gap_stretch": 2.0,
+        "deform.tear_gap_spread_px": 16.0,
         "densify": True,
         "simulate": True,
         "refine": True,

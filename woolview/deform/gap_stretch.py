@@ -18,8 +18,10 @@ to the fleece) so that the map has no seams where the nearest correspondence cha
 Kept wool is stretched no further than the after fleece's edge: where the stretched
 place of a node the map keeps lies off the after fleece (or within :data:`EDGE_MARGIN_PX`
 of its edge), the node goes the largest part of its way (in sixteenths) that stays on
-it, so the wool bunches at the edge instead of being counted as removed; and the wool
-the map removes stays where the map put it. The removed wool and the skirting line are
+it, so the wool bunches at the edge instead of being counted as removed, and the wool
+up to ``spread_px`` inwards of it gives up as much of its stretch, so that it does not pile
+up there (many before pixels on one after pixel: streaks in the warped after photo); the
+wool the map removes stays where the map put it. The removed wool and the skirting line are
 then the map's own (on generated pairs, whose removed wool the map already finds, an
 unbounded stretch took the skirting line 1 px into the kept wool). The correction is
 evaluated on nodes :data:`NODE_PX` apart and interpolated bilinearly, the same for
@@ -128,6 +130,7 @@ def stretch_gaps(
     stretch: float,
     support_px: float,
     band_px: float,
+    spread_px: float = 0.0,
     scale: int = NODE_PX,
     smooth_px: float = SMOOTH_PX,
     ramp_px: float = RAMP_PX,
@@ -151,6 +154,10 @@ def stretch_gaps(
     support_px, band_px
         A point this close to a correspondence is held by it; the stretch applies
         this close to the removed wool (then fades out over ``ramp_px``).
+    spread_px : float
+        The wool within this distance inwards of a node held at the after fleece's edge
+        gives up as much of its stretch (a minimum filter, then a Gaussian of half the
+        radius), so that held wool does not pile up at the edge; 0: only the held nodes.
     scale : int
         The spacing of ``map_x``'s pixels, px; the nodes of the correction.
     smooth_px, ramp_px
@@ -214,6 +221,14 @@ def stretch_gaps(
             stays &= _on(room, gx0 + t * dx, gy0 + t * dy)
             best[stays] = t
         part[leaves] = best
+        # the wool inwards of a held node gives up as much of its stretch, so that the
+        # held wool does not pile up at the edge (streaks in the warped after photo)
+        if spread_px > 0:
+            r = max(1, int(round(spread_px / k)))
+            lo = cv2.erode(part.astype(np.float32), cv2.getStructuringElement(
+                cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+            lo = cv2.GaussianBlur(lo.astype(np.float64), (0, 0), r / 2)
+            part = np.minimum(part, lo)
     # the removed wool keeps its place: a pixel between a held node and a removed one
     # then moves part of the held node's way, not part of the removed node's flight
     part[removed] = 0.0
