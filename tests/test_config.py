@@ -16,12 +16,16 @@ def test_presets_name_the_thesis_variants():
     assert set(PRESETS) >= {"rigid", "sparse"}
 
 
-def test_the_flow_preset_is_sparse_with_one_refinement_pass():
+def test_the_flow_preset_is_sparse_with_one_refinement_pass_and_the_gaps_stretch():
     flow, sparse = preset("flow"), preset("sparse")
     assert flow.refine and not sparse.refine and flow.flow.passes == 1
     assert not flow.densify and not flow.simulate
-    assert flow.model_dump(exclude={"preset", "refine"}) == sparse.model_dump(
-        exclude={"preset", "refine"})
+    assert flow.model_dump(exclude={"preset", "refine", "deform"}) == sparse.model_dump(
+        exclude={"preset", "refine", "deform"})
+    gap = {"tear_gap_stretch", "tear_gap_spread_px"}
+    assert flow.deform.model_dump(exclude=gap) == sparse.deform.model_dump(exclude=gap)
+    assert sparse.deform.tear_gap_stretch == 1.0 and flow.deform.tear_gap_stretch == 1.5
+    assert preset("dense").deform.tear_gap_stretch == 2.0
 
 
 def test_every_preset_has_its_help_in_the_app():

@@ -10,10 +10,11 @@ PRESET_HELP: dict[str, str] = {
               "as-rigid-as-possible mesh deformation. The default.",
     "flow": "flow: sparse, plus an optical flow between the before photo and the warped "
             "after photo on the kept wool, which adds correspondences for the last "
-            "pixels. A little slower than sparse, closer on moved wool.",
+            "pixels; wool beside the tear that no correspondence holds stretches on. A "
+            "little slower than sparse, closer on moved wool.",
     "dense": "dense (thesis ch. 4): sparse, plus more correspondences grown from the "
-             "sparse ones near the skirting edge by a trained classifier. Slower, "
-             "finer near the edge.",
+             "sparse ones near the skirting edge by a trained classifier; wool beside the "
+             "tear that no correspondence holds stretches on. Slower, finer near the edge.",
     "physics": "physics (thesis ch. 5): dense, plus correspondences from a simulation of "
                "the wool being pulled (AnisoMPM). Slowest.",
 }

@@ -379,7 +379,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "deform.method": "affine",
     },
     "sparse": _SPARSE,
-    "flow": {**_SPARSE, "refine": True},
+    "flow": {**_SPARSE, "refine": True, "deform.tear_gap_stretch": 1.5,
+             "deform.tear_gap_spread_px": 16.0},
     "dense": {
         "filter.method": "arap",
         "deform.method": "arap",
@@ -408,7 +409,8 @@ deformation), the filter judging each match by its 5 nearest matches (8 in ``den
 (:func:`woolview.filtering.refilter_pruned`),
 and where the fit is unsure the map follows a local spline through the matches
 (:mod:`woolview.deform.spline_blend`; in ``flow``, ``dense`` and ``physics`` too);
-``flow`` = ``sparse`` + the photometric refinement in one pass (:class:`RefineConfig`);
+``flow`` = ``sparse`` + the photometric refinement in one pass (:class:`RefineConfig`),
+the wool in the gaps beside the tear stretched on by 1.5;
 ``dense`` = SIFT + ARAP filter (one round) + ARAP deformation + the sparse-to-dense
 growth of chapter 4 + the photometric refinement in two passes (:class:`RefineConfig`),
 the wool in the gaps beside the tear stretched on by 2 (:mod:`woolview.deform.gap_stretch`);
