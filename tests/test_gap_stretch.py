@@ -31,7 +31,8 @@ def _setup(x_support=200.0, x_removed=360):
 
 def test_points_beyond_the_support_are_carried_stretch_times_as_far():
     p, model, mask, removed, mx, my = _setup()
-    gap = stretch_gaps(model, p, mx, my, removed, AFTER, stretch=1.5, support_px=16.0, band_px=250.0)
+    gap = stretch_gaps(model, p, mx, my, removed, AFTER, stretch=1.5, support_px=16.0,
+                       band_px=250.0)
     assert isinstance(gap, GapStretch) and model_of(gap) is model
     # straight right of the last column of correspondences (x = 196), well inside the band
     probe = np.array([[260.0, 124.0], [300.0, 124.0]])
@@ -91,7 +92,8 @@ def test_wool_inwards_of_held_wool_gives_up_its_stretch_too():
 
 def test_the_stretch_fades_out_past_the_band():
     p, model, mask, removed, mx, my = _setup(x_support=100.0, x_removed=440)
-    gap = stretch_gaps(model, p, mx, my, removed, AFTER, stretch=2.0, support_px=16.0, band_px=150.0)
+    gap = stretch_gaps(model, p, mx, my, removed, AFTER, stretch=2.0, support_px=16.0,
+                       band_px=150.0)
     far = np.array([[440.0 - 150.0 - RAMP_PX - 30.0, 120.0]])  # past band and ramp
     near = np.array([[440.0 - 100.0, 120.0]])
     np.testing.assert_allclose(gap.transform(far), model.transform(far), atol=1e-3)
@@ -100,7 +102,8 @@ def test_the_stretch_fades_out_past_the_band():
 
 def test_dense_map_and_transform_agree():
     p, model, mask, removed, mx, my = _setup()
-    gap = stretch_gaps(model, p, mx, my, removed, AFTER, stretch=1.75, support_px=16.0, band_px=250.0)
+    gap = stretch_gaps(model, p, mx, my, removed, AFTER, stretch=1.75, support_px=16.0,
+                       band_px=250.0)
     map_x, map_y = gap.dense_map((H, W), mask)
     ys, xs = np.mgrid[0:H:7, 0:W:11]
     pts = np.column_stack([xs.ravel(), ys.ravel()]).astype(np.float64)

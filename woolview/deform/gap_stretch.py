@@ -40,7 +40,8 @@ import numpy as np
 from .base import Deformation
 from .corrected import CorrectedDeformation
 
-__all__ = ["EDGE_MARGIN_PX", "LADDER", "NODE_PX", "RAMP_PX", "SMOOTH_PX", "GapStretch", "stretch_gaps"]
+__all__ = ["EDGE_MARGIN_PX", "LADDER", "NODE_PX", "RAMP_PX", "SMOOTH_PX", "GapStretch",
+           "stretch_gaps"]
 
 NODE_PX = 4
 """Spacing of the nodes the added displacement is evaluated on, px."""
