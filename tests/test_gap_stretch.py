@@ -114,6 +114,24 @@ def test_dense_map_and_transform_agree():
     np.testing.assert_allclose(px, map_x[::4, ::4], atol=1e-3)
 
 
+def test_a_correspondence_mapped_nowhere_stretches_nothing_and_spoils_nothing():
+    p, model, mask, removed, mx, my = _setup()
+
+    class Holed(type(model)):
+        """The model, but one correspondence (the last) is mapped nowhere."""
+
+        def transform(self, xy):
+            out = model.transform(xy)
+            out[np.all(np.isclose(xy, p[-1]), axis=1)] = np.nan
+            return out
+
+    holed = Holed.__new__(Holed)
+    holed.__dict__.update(model.__dict__)
+    gap = stretch_gaps(holed, p, mx, my, removed, AFTER, stretch=1.5, support_px=16.0,
+                       band_px=250.0)
+    assert np.isfinite(gap.correction).all() and gap.correction.any()
+
+
 @pytest.mark.parametrize("stretch, removed_any, points, why", [
     (1.0, True, True, "the stretch is 1"),
     (1.5, False, True, "no wool is removed"),

@@ -200,7 +200,7 @@ def stretch_gaps(
                  0.0)
     ex = f * (map_x - went[nearest, 0])
     ey = f * (map_y - went[nearest, 1])
-    ok = fleece & (f > 0)
+    ok = fleece & (f > 0) & np.isfinite(ex) & np.isfinite(ey)  # a correspondence mapped nowhere
     weight = fleece.astype(np.float64)
     ex, ey = np.where(ok, ex, 0.0), np.where(ok, ey, 0.0)
     sigma = smooth_px / k
