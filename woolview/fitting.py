@@ -356,33 +356,31 @@ def fit_and_map(
         deformation = fit_deformation(correspondences, before_mask, config,
                                       warm_start=warm_start, iterations=iterations, tol=tol,
                                       progress=progress, cancel=cancel)
-        zone = config.deform.tear_stretch_px
+        p, q, _ = _usable(correspondences, config)
+        dc = config.deform
+        zone = dc.tear_stretch_px
         if (stretch and zone > 0 and isinstance(deformation, ARAPDeformation)
                 and deformation.solver is not None):
             # the first fit's removed wool, every 4th pixel (enough for a zone this wide)
             coarse = map_wool(deformation, before_mask, after_mask, config.skirting,
                               scale=max(int(scale), _ZONE_SCALE), cancel=cancel)
             deformation = stretch_at_tear(
-                deformation, coarse.removed, _usable(correspondences, config)[1], zone,
-                scale=coarse.scale, iterations=config.deform.iterations if iterations is None
-                else iterations, tol=config.deform.tol if tol is None else tol, cancel=cancel)
-        if stretch and config.deform.unsure_spline and not isinstance(deformation,
-                                                                      IdentityDeformation):
-            p, q, _ = _usable(correspondences, config)
+                deformation, coarse.removed, q, zone, scale=coarse.scale,
+                iterations=dc.iterations if iterations is None else iterations,
+                tol=dc.tol if tol is None else tol, cancel=cancel)
+        if stretch and dc.unsure_spline and not isinstance(deformation, IdentityDeformation):
             gone = None
             if disagreement is not None:
                 gone = map_wool(deformation, before_mask, after_mask, config.skirting,
                                 scale=_ZONE_SCALE, cancel=cancel).removed
             deformation = blend_spline(deformation, p, q, before_mask,
                                        disagreement=disagreement, removed=gone)
-        dc = config.deform
         if stretch and dc.tear_gap_stretch != 1.0 and not isinstance(deformation,
                                                                     IdentityDeformation):
             coarse = map_wool(deformation, before_mask, after_mask, config.skirting,
                               scale=_ZONE_SCALE, cancel=cancel)
             deformation = stretch_gaps(
-                deformation, _usable(correspondences, config)[0], coarse.map_x, coarse.map_y,
-                coarse.removed, after_mask, stretch=dc.tear_gap_stretch,
+                deformation, p, coarse.map_x, coarse.map_y, coarse.removed, after_mask, stretch=dc.tear_gap_stretch,
                 support_px=dc.tear_gap_support_px, band_px=dc.tear_gap_band_px,
                 spread_px=dc.tear_gap_spread_px, scale=coarse.scale)
     wool = map_wool(deformation, before_mask, after_mask, config.skirting, scale=scale,

@@ -37,14 +37,20 @@ class CorrectedDeformation(Deformation):
         self.notes = dict(notes)
         self.name = f"{model.name}+{self.layer}"
 
+    @staticmethod
+    def _weights(g: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Lower node and fraction of node coordinates ``g`` along an axis of ``n`` nodes
+        (the edge nodes' values beyond them)."""
+        i0 = np.clip(np.floor(g).astype(np.int64), 0, n - 2)
+        return i0, np.clip(g - i0, 0.0, 1.0)
+
     def _correction_at(self, xy: np.ndarray) -> np.ndarray:
         """The correction, bilinear between nodes (the edge nodes' beyond them)."""
         g = xy / self.node_px
         _, ny, nx = self.correction.shape
-        x0 = np.clip(np.floor(g[:, 0]).astype(np.int64), 0, nx - 2)
-        y0 = np.clip(np.floor(g[:, 1]).astype(np.int64), 0, ny - 2)
-        fx = np.clip(g[:, 0] - x0, 0.0, 1.0)[None]
-        fy = np.clip(g[:, 1] - y0, 0.0, 1.0)[None]
+        x0, fx = self._weights(g[:, 0], nx)
+        y0, fy = self._weights(g[:, 1], ny)
+        fx, fy = fx[None], fy[None]
         c = self.correction
         return ((c[:, y0, x0] * (1 - fx) + c[:, y0, x0 + 1] * fx) * (1 - fy)
                 + (c[:, y0 + 1, x0] * (1 - fx) + c[:, y0 + 1, x0 + 1] * fx) * fy).T

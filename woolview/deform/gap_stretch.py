@@ -79,13 +79,6 @@ class GapStretch(CorrectedDeformation):
 
     layer = "gap"
 
-    @staticmethod
-    def _weights(g: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """Lower node and fraction of node coordinates ``g``, as
-        :meth:`~woolview.deform.corrected.CorrectedDeformation._correction_at` has them."""
-        i0 = np.clip(np.floor(g).astype(np.int64), 0, n - 2)
-        return i0, np.clip(g - i0, 0.0, 1.0)
-
     def dense_map(self, shape, mask=None, *, scale: int = 1, step: int = 4):
         map_x, map_y = self.model.dense_map(shape, mask, scale=scale, step=step)
         if not self.correction.any():

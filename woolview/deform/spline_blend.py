@@ -34,12 +34,11 @@ import cv2
 import numpy as np
 
 from .base import Deformation
-from .corrected import CorrectedDeformation, layer_of, model_of
+from .corrected import CorrectedDeformation
 from .local_tps import local_thin_plate_spline
 from .support import CELL_PX, LOW_CONFIDENCE, fit_support, flow_consistency
 
-__all__ = ["NEIGHBOURS", "NODE_PX", "REACH_PX", "THIN_PX", "SplineBlend",
-           "blend_spline", "layer_of", "model_of"]
+__all__ = ["NEIGHBOURS", "NODE_PX", "REACH_PX", "THIN_PX", "SplineBlend", "blend_spline"]
 
 NEIGHBOURS = 32
 """Correspondences each spline evaluation is fitted to."""
@@ -57,7 +56,7 @@ class SplineBlend(CorrectedDeformation):
     """A deformation model whose map follows a local spline where the fit is unsure.
 
     Built by :func:`blend_spline`. ``model`` is the fitted deformation (an ARAP one
-    keeps its solver for warm starts: :func:`model_of`).
+    keeps its solver for warm starts: :func:`~woolview.deform.model_of`).
 
     Attributes
     ----------

@@ -47,7 +47,7 @@ import cv2
 import numpy as np
 
 from ..core.types import Matches
-from ..deform.spline_blend import model_of
+from ..deform.corrected import model_of
 from ..deform.support import (
     CELL_PX,
     FLOW_EDGE_PX,
