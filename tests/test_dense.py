@@ -535,3 +535,49 @@ def test_concurrent_searches_on_numbas_fallback_thread_pool():
     )
     env = {**os.environ, "NUMBA_THREADING_LAYER": "workqueue", "NUMBA_NUM_THREADS": "2"}
     assert fresh_python(code, env) == ["workqueue", "True"]
+
+
+def test_distinctive_compares_the_chosen_candidate_with_the_others():
+    from woolview.dense.candidates import distinctive
+
+    inf = np.inf
+    e = np.array([[0.30, 0.60, 0.70],   # clearly best: passes
+                  [0.50, 0.52, 0.90],   # a look-alike place beside it: fails
+                  [0.60, 0.40, inf],    # the classifier chose the second: judged against 0.40
+                  [0.45, inf, inf],     # nothing else in the window: passes
+                  [inf, inf, inf]])     # no candidate at all: fails
+    chosen = np.array([0, 0, 0, 0, 0])
+    assert distinctive(e, chosen, 0.9).tolist() == [True, False, False, True, False]
+    assert distinctive(e, np.array([0, 0, 1, 0, 0]), 0.9).tolist() == \
+        [True, False, True, True, False]
+    # ratio 1 is off: every finite choice passes
+    assert distinctive(e, chosen, 1.0).tolist() == [True, True, True, True, False]
+    assert distinctive(np.zeros((0, 3)), np.zeros(0, int), 0.9).shape == (0,)
+
+
+@pytest.mark.filterwarnings("ignore:dense model was trained")
+def test_growth_ratio_takes_no_place_among_look_alikes(dense_run):
+    """Where the wool's look repeats every 8 px (in both photos), the search window holds
+    several places as alike as the true one: without the ratio test the growth took 3
+    of them there, all wrong; with it, none. Elsewhere it grows as before."""
+    from woolview.core.types import ImagePair
+
+    sp, r, _, _, _ = dense_run
+    x0, x1, y0, y1 = 146, 302, 219, 373  # where the growth adds most matches on this pair
+    before, after = sp.image_pair().before.copy(), sp.image_pair().after.copy()
+    for image in (before, after):
+        zone = image[y0:y1, x0:x1].copy()
+        image[y0:y1, x0:x1] = zone[:, np.arange(x1 - x0) % 8]
+    pair = ImagePair(before, after)
+    runs = {ratio: densify(pair, r.before_mask, r.after_mask, r.matches,
+                           config=half_res(growth_ratio=ratio)).matches for ratio in (1.0, 0.9)}
+    wrong, inside = {}, {}
+    for ratio, m in runs.items():
+        err = np.linalg.norm(sample_map(sp.map_x, sp.map_y, m.before_xy) - m.after_xy, axis=1)
+        b = m.before_xy
+        inside[ratio] = (b[:, 0] > x0) & (b[:, 0] < x1) & (b[:, 1] > y0) & (b[:, 1] < y1)
+        wrong[ratio] = int((inside[ratio] & (err > 3.0)).sum())
+    assert wrong[1.0] > 0 and wrong[0.9] == 0, wrong  # fooled without the ratio test
+    assert (~inside[0.9]).sum() >= 0.97 * (~inside[1.0]).sum()
+    with pytest.raises(ConfigError):
+        preset("dense").with_overrides({"dense.growth_ratio": 0.0})

@@ -13,8 +13,9 @@ PRESET_HELP: dict[str, str] = {
             "pixels; wool beside the tear that no correspondence holds stretches on. A "
             "little slower than sparse, closer on moved wool.",
     "dense": "dense (thesis ch. 4): sparse, plus more correspondences grown from the "
-             "sparse ones near the skirting edge by a trained classifier; wool beside the "
-             "tear that no correspondence holds stretches on. Slower, finer near the edge.",
+             "sparse ones near the skirting edge by a trained classifier, where the wool's "
+             "look is distinctive; wool beside the tear that no correspondence holds "
+             "stretches on. Slower, finer near the edge.",
     "physics": "physics (thesis ch. 5): dense, plus correspondences from a simulation of "
                "the wool being pulled (AnisoMPM). Slowest.",
 }

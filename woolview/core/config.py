@@ -209,6 +209,11 @@ class DenseConfig(_Stage):
     seed_ratio: float = Field(
         0.9, gt=0.0, le=1.0, description="seed ratio test: best over second-best distance"
     )
+    growth_ratio: float = Field(
+        1.0, gt=0.0, le=1.0, description="growth ratio test: a grown match's descriptor "
+        "distance over the lowest of the window's other candidates must stay below this "
+        "(1: off)"
+    )
     seed_threshold: float = Field(
         0.5, ge=0.0, lt=1.0, description="MLP probability a seed needs against its fellow seeds"
     )
@@ -388,6 +393,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "deform.tear_gap_stretch": 2.0,
         "deform.tear_gap_spread_px": 16.0,
         "densify": True,
+        "dense.growth_ratio": 0.9,
         "refine": True,
         "flow.passes": 2,
     },
@@ -398,6 +404,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "deform.tear_gap_stretch": 2.0,
         "deform.tear_gap_spread_px": 16.0,
         "densify": True,
+        "dense.growth_ratio": 0.9,
         "simulate": True,
         "refine": True,
     },
@@ -412,8 +419,10 @@ and where the fit is unsure the map follows a local spline through the matches
 ``flow`` = ``sparse`` + the photometric refinement in one pass (:class:`RefineConfig`),
 the wool in the gaps beside the tear stretched on by 1.5;
 ``dense`` = SIFT + ARAP filter (one round) + ARAP deformation + the sparse-to-dense
-growth of chapter 4 + the photometric refinement in two passes (:class:`RefineConfig`),
-the wool in the gaps beside the tear stretched on by 2 (:mod:`woolview.deform.gap_stretch`);
+growth of chapter 4, taking a grown match only where no other place of its search window
+looks nearly as alike (``dense.growth_ratio`` 0.9), + the photometric refinement in two
+passes (:class:`RefineConfig`), the wool in the gaps beside the tear stretched on by 2
+(:mod:`woolview.deform.gap_stretch`);
 ``physics`` =
 ``dense`` + correspondences from the simulated pull of chapter 5 (experimental:
 see docs/physics.md)."""

@@ -14,7 +14,7 @@ import numpy as np
 from ._kernels import search as _search
 from .descriptors import DescriptorField, describe
 
-__all__ = ["search_candidates", "window_distances", "window_offsets"]
+__all__ = ["distinctive", "search_candidates", "window_distances", "window_offsets"]
 
 _CHUNK = 60000
 """Window positions described at once (bounds the temporary memory)."""
@@ -143,3 +143,35 @@ def search_candidates(
         xy = np.concatenate([xy, np.zeros((b, keep - kk, 2), np.int64)], 1)
         e = np.concatenate([e, np.full((b, keep - kk), np.inf)], 1)
     return xy.astype(np.int64), e
+
+
+def distinctive(e_sift: np.ndarray, chosen: np.ndarray, ratio: float) -> np.ndarray:
+    """Which chosen candidates pass a ratio test against the other candidates of their window.
+
+    Parameters
+    ----------
+    e_sift : (B, K) float
+        Descriptor distances of each point's candidates (:func:`search_candidates`;
+        ``inf`` where a point has fewer).
+    chosen : (B,) int
+        The candidate taken per point (the classifier's choice, not always the nearest).
+    ratio : float
+        In (0, 1]; 1 passes every candidate.
+
+    Returns
+    -------
+    (B,) bool
+        ``e_sift[chosen] < ratio * min(other candidates)``: the window holds no other
+        place nearly as alike. Wool whose look repeats within the window (a lock among
+        look-alike locks) fails, as does a point with no finite candidate; a point whose
+        window has no other candidate passes.
+    """
+    e = np.asarray(e_sift, np.float64)
+    rows = np.arange(len(e))
+    mine = e[rows, chosen]
+    if ratio >= 1.0:
+        return np.isfinite(mine)
+    others = e.copy()
+    others[rows, chosen] = np.inf
+    return np.isfinite(mine) & (mine < ratio * others.min(axis=1))
+

@@ -54,7 +54,7 @@ from ..deform import Deformation
 from ..filtering import arap_filter
 from ..fitting import fit_deformation
 from ..segment import edge_distance
-from .candidates import search_candidates
+from .candidates import distinctive, search_candidates
 from .coverage import coverage_mask, dense_grid
 from .descriptors import DescriptorField, describe, describe_turned, descriptor_field
 from .features import RESIDUAL_SCALE, input_vector
@@ -331,6 +331,8 @@ def densify(
             j = np.argmax(prob, axis=1)
             best = prob[np.arange(len(batch)), j]
             ok = best >= cfg.threshold
+            if cfg.growth_ratio < 1.0:
+                ok &= distinctive(e, j, cfg.growth_ratio)
             t3 = time.perf_counter()
             timings["search"] += t2 - t1
             timings["classify"] += (t1 - t0) + (t3 - t2)
