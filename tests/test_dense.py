@@ -569,8 +569,10 @@ def test_growth_ratio_takes_no_place_among_look_alikes(dense_run):
         zone = image[y0:y1, x0:x1].copy()
         image[y0:y1, x0:x1] = zone[:, np.arange(x1 - x0) % 8]
     pair = ImagePair(before, after)
-    runs = {ratio: densify(pair, r.before_mask, r.after_mask, r.matches,
-                           config=half_res(growth_ratio=ratio)).matches for ratio in (1.0, 0.9)}
+    grown = {ratio: densify(pair, r.before_mask, r.after_mask, r.matches,
+                            config=half_res(growth_ratio=ratio)) for ratio in (1.0, 0.9)}
+    runs = {ratio: g.matches for ratio, g in grown.items()}
+    assert grown[1.0].summary()["not_distinctive"] == 0 < grown[0.9].not_distinctive
     wrong, inside = {}, {}
     for ratio, m in runs.items():
         err = np.linalg.norm(sample_map(sp.map_x, sp.map_y, m.before_xy) - m.after_xy, axis=1)

@@ -108,6 +108,10 @@ class DenseResult:
     classifier : dict
         The classifier that judged the candidates: ``model`` (its file's name,
         ``"shipped"``) and :func:`woolview.dense.model.classifier_info`.
+    not_distinctive : int
+        Candidates the classifier took but the ratio test turned down
+        (``dense.growth_ratio``: another place of the window looked nearly as alike),
+        retries included.
     """
 
     matches: Matches
@@ -122,6 +126,7 @@ class DenseResult:
     seeds: list[dict[str, Any]] = field(default_factory=list)
     taken: int = 0
     classifier: dict[str, Any] = field(default_factory=dict)
+    not_distinctive: int = 0
 
     def all_matches(self, sparse: Matches) -> Matches:
         """``sparse`` followed by the added matches."""
@@ -137,6 +142,7 @@ class DenseResult:
             "seeds": sum(r["seeds"] for r in self.seeds),
             "seeds_taken": sum(r["taken"] for r in self.seeds),
             "taken": self.taken,
+            "not_distinctive": self.not_distinctive,
             "classifier": self.classifier,
             "seconds": {k: round(v, 4) for k, v in self.timings.items()},
         }
@@ -287,7 +293,8 @@ def densify(
     last_dist = np.full(n_pts, np.inf)
     steps: list[dict[str, Any]] = []
     seed_log: list[dict[str, Any]] = []
-    counters = {"classified": 0, "dropped": 0, "taken": 0, "since_refit": 0, "since_filter": 0}
+    counters = {"classified": 0, "dropped": 0, "taken": 0, "since_refit": 0, "since_filter": 0,
+                "not_distinctive": 0}
 
     def grow() -> None:
         nonlocal deformation
@@ -332,7 +339,9 @@ def densify(
             best = prob[np.arange(len(batch)), j]
             ok = best >= cfg.threshold
             if cfg.growth_ratio < 1.0:
-                ok &= distinctive(e, j, cfg.growth_ratio)
+                alike = ok & ~distinctive(e, j, cfg.growth_ratio)
+                counters["not_distinctive"] += int(alike.sum())
+                ok &= ~alike
             t3 = time.perf_counter()
             timings["search"] += t2 - t1
             timings["classify"] += (t1 - t0) + (t3 - t2)
@@ -426,7 +435,8 @@ def densify(
     report(progress, STAGE, 1.0)
     return DenseResult(added, counters["classified"], len(added), n_pts, steps, covered, timings,
                        st.inputs if st.inputs is not None else np.empty((0, cfg.k + 1), np.float32),
-                       counters["dropped"], seed_log, counters["taken"], about)
+                       counters["dropped"], seed_log, counters["taken"], about,
+                       counters["not_distinctive"])
 
 
 class _Front:
