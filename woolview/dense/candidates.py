@@ -4,7 +4,8 @@ For every dense before point the current deformation predicts where it is in
 the after image; the descriptors of a small grid of after positions around that
 prediction are compared with the point's descriptor (``e_SIFT``, eq. 4.1) and
 the best few distinct positions (local minima of the distance over the window)
-are kept. Nothing is matched against the whole image.
+are kept. Nothing is matched against the whole image. :func:`distinctive` is the
+ratio test of a chosen candidate against the others of its window.
 """
 
 from __future__ import annotations
@@ -174,4 +175,3 @@ def distinctive(e_sift: np.ndarray, chosen: np.ndarray, ratio: float) -> np.ndar
     others = e.copy()
     others[rows, chosen] = np.inf
     return np.isfinite(mine) & (mine < ratio * others.min(axis=1))
-

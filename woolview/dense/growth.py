@@ -5,7 +5,10 @@ current inlier set first. In each step a batch of the nearest pending points is
 predicted into the after image, a few candidates per point are found by
 windowed descriptor search around the prediction, every candidate gets the MLP
 input of eq. 4.1-4.3 against the ``k`` nearest inliers, and the most probable
-candidate of a point is accepted when the MLP gives it at least ``threshold``.
+candidate of a point is accepted when the MLP gives it at least ``threshold``
+and, with ``growth_ratio`` < 1, when no other candidate of its window is nearly as
+alike (:func:`woolview.dense.candidates.distinctive`: wool whose look repeats within
+the window would otherwise carry its neighbours' motion on, right or wrong).
 Accepted matches join the inlier set (the k-d tree is rebuilt per batch), so
 the next batch sees them as neighbours and the front moves outward into the
 deformed regions; a rejected point is tried again (``retries``) once the
