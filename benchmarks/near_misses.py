@@ -6,10 +6,10 @@
 
 Reads ``--method``'s moved markers from a ``woolview eval`` folder (the truth on the
 unmarked photos; ``--as-found``: the markers as found) and registers each pair again with
-that method's configuration (``--register``: another spec's, e.g. the eval's method as it was
-before a preset changed, ``dense:dense.growth_ratio=1``; with ``--held-out-models``, each fleece's classifier trained
-without it, as ``eval`` used it; the script says how far its map is from the eval's at
-the markers). Printed per group of marker error:
+that method's configuration (``--register``: another spec's, e.g. the eval's method as it
+was before a preset changed, ``dense:dense.growth_ratio=1``; with ``--held-out-models``,
+each fleece's classifier trained without it, as ``eval`` used it; the script says how far
+its map is from the eval's at the markers). Printed per group of marker error:
 
 - how many markers have no correspondence within 12 px (and 20 px);
 - how many have only wrong ones there: correspondences whose motion differs from the

@@ -564,7 +564,8 @@ def test_growth_ratio_takes_no_place_among_look_alikes(dense_run):
 
     sp, r, _, _, _ = dense_run
     x0, x1, y0, y1 = 146, 302, 219, 373  # where the growth adds most matches on this pair
-    before, after = sp.image_pair().before.copy(), sp.image_pair().after.copy()
+    clean = sp.image_pair()
+    before, after = clean.before.copy(), clean.after.copy()
     for image in (before, after):
         zone = image[y0:y1, x0:x1].copy()
         image[y0:y1, x0:x1] = zone[:, np.arange(x1 - x0) % 8]

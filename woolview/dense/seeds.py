@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 
 from ..core.progress import CancelArg
 from ..filtering import arap_filter
-from .candidates import search_candidates
+from .candidates import distinctive, search_candidates
 from .descriptors import DescriptorField
 from .features import input_vector
 from .model import Classifier
@@ -126,7 +126,8 @@ def wide_seeds(
         Half-width and spacing of the wide window, px.
     ratio : float
         Keep a point when its best distance is below ``ratio`` times the
-        second-best local minimum's (a point with one local minimum passes).
+        second-best local minimum's (a point with one local minimum passes; 1 keeps
+        every point: :func:`woolview.dense.candidates.distinctive`).
     filter_k, tau : int, float
         Rigidity filter over the distinctive candidates alone (eq. 3.2); ``tau``
         0 leaves it out, as it does the growth's post filter.
@@ -150,19 +151,17 @@ def wide_seeds(
         return _empty(k, n)
     xy, e = search_candidates(field, desc, centres, allowed, radius=radius, step=step, keep=2,
                               refine=True)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(np.isfinite(e[:, 1]), e[:, 0] / e[:, 1], 0.0)
-    sel = np.flatnonzero(np.isfinite(e[:, 0]) & (r < ratio))
+    sel = np.flatnonzero(distinctive(e, np.zeros(len(e), np.intp), ratio))
     if len(sel) <= max(filter_k, k):
         return _empty(k, n, len(sel))
     b = np.asarray(points, np.float64)[sel]
     a = xy[sel, 0].astype(np.float64)
     keep = (arap_filter(b, a, k=filter_k, tau=tau, cancel=cancel).inliers if tau > 0
             else np.ones(len(sel), bool))
-    distinctive = len(sel)
+    n_distinctive = len(sel)
     sel, b, a = sel[keep], b[keep], a[keep]
     if len(sel) <= k:
-        return _empty(k, n, distinctive, len(sel))
+        return _empty(k, n, n_distinctive, len(sel))
     _, nb = cKDTree(b).query(b, k=k + 1)
     nb = nb[:, 1:]
     x = input_vector(e[sel, 0], b, a, b[nb], a[nb], residual_scale, trim)
@@ -173,5 +172,5 @@ def wide_seeds(
         elsewhere = taken_elsewhere(b[ok], a[ok], taken[0], taken[1], taken_px)
         ok[ok] = ~elsewhere
         n_taken = int(elsewhere.sum())
-    return SeedResult(sel[ok], a[ok], prob[ok].astype(np.float64), x[ok], n, distinctive,
+    return SeedResult(sel[ok], a[ok], prob[ok].astype(np.float64), x[ok], n, n_distinctive,
                       len(sel), n_taken)
