@@ -114,6 +114,9 @@ def test_evaluation_end_to_end(synthetic_dataset, monkeypatch):
     assert ev.has_unmarked and set(ev.unmarked_shifts) == set(ev.ground_truth)
     for s in ev.unmarked_shifts.values():
         assert s["kept"] >= 0.9 * s["of"] and s["before_median_px"] < 0.5
+    changes = np.concatenate([s["moved_truth_change_px"] for s in ev.unmarked_shifts.values()])
+    assert np.all(changes < 1.0)
+    assert ("A map exact on the unmarked photos would miss" in md) == (len(changes) > 0)
     on = ev.on_unmarked_photos()
     assert on.methods == ev.methods and not on.has_unmarked
     assert abs(on.pooled("sparse")["median_px"] - sparse["median_px"]) < 0.5
@@ -376,3 +379,24 @@ def test_write_evaluation_draws_added_matches_per_pair(synthetic_dataset, tmp_pa
     made = sorted(p.name for p in (tmp_path / "correspondences").iterdir())
     assert made == [f"{dp.name.replace('/', '_')}_dense.png"]  # all-sparse runs get none
     assert "| dense |" in res["summary"]
+
+
+def test_unmarked_table_gives_the_floor_of_the_as_found_figures():
+    """The moved markers' change of true displacement, pooled over the pairs, is what a
+    map exact on the unmarked photos scores against the markers as found."""
+    from woolview.eval.runner import Evaluation, unmarked_markdown
+
+    shift = {"of": 10, "kept": 9, "before_median_px": 1.0, "after_median_px": 2.0,
+             "truth_change_median_px": 3.0}
+    ev = Evaluation(["sparse"], [], {}, {}, unmarked_shifts={
+        "fleece00/00": {**shift, "moved_truth_change_px": np.arange(1.0, 11.0)},
+        "fleece00/01": {**shift, "moved_truth_change_px": np.array([20.0])},
+        "fleece00/02": {**shift, "moved_truth_change_px": np.empty(0)},
+    })
+    text = "\n".join(unmarked_markdown(ev))
+    assert "| fleece00/01 | 9 / 10 | 1.0 | 2.0 | 3.0 |" in text
+    moved = np.r_[np.arange(1.0, 11.0), 20.0]
+    assert (f"over the 11 kept markers that moved more than 20 px as found, a median of "
+            f"{np.median(moved):.1f} px and a p90 of {np.percentile(moved, 90):.1f} px") in text
+    ev.unmarked_shifts = {"fleece00/00": {**shift, "moved_truth_change_px": np.empty(0)}}
+    assert "A map exact" not in "\n".join(unmarked_markdown(ev))

@@ -8,7 +8,7 @@ import io
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -72,7 +72,7 @@ class Evaluation:
     pairs: dict[str, DatasetPair]
     unmarked_truth: dict[str, object] = field(default_factory=dict)
     """Per pair, the marker truth moved onto the unmarked photos."""
-    unmarked_shifts: dict[str, dict[str, float]] = field(default_factory=dict)
+    unmarked_shifts: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Per pair, how far the markers moved: see :func:`marker_truth_task`."""
     classifiers: dict[str, dict[str, dict]] = field(default_factory=dict)
     """Per method that densifies and per fleece, the dense classifier that scored it
@@ -165,7 +165,10 @@ def marker_truth_task(dp: DatasetPair) -> dict[str, object]:
     (None when a marker photo differs in size from its unmarked photo); ``shifts``
     says how many markers it holds (``kept`` of ``of``) and how far they moved
     (``before_median_px``, ``after_median_px``, ``truth_change_median_px``: how much
-    the true displacement changed, over the kept markers seen after).
+    the true displacement changed, over the kept markers seen after), and
+    ``moved_truth_change_px``, that change at each kept marker that moved more than
+    :data:`MOVED_PX` as found: what a map exact on the unmarked photos would miss that
+    marker by as found (:func:`unmarked_markdown`).
     """
     try:
         pair, _ = _loaded_pair(dp, _mtimes(dp))
@@ -179,11 +182,13 @@ def marker_truth_task(dp: DatasetPair) -> dict[str, object]:
     seen = ~moved.removed
     b0, a0 = truth.before_xy[kept], truth.after_xy[kept]
     change = np.linalg.norm((moved.after_xy - moved.before_xy) - (a0 - b0), axis=1)[seen]
+    moved_as_found = np.linalg.norm(a0 - b0, axis=1)[seen] > MOVED_PX
     shifts = {
         "of": len(truth), "kept": int(kept.sum()),
         "before_median_px": _median(np.linalg.norm(moved.before_xy - b0, axis=1)),
         "after_median_px": _median(np.linalg.norm(moved.after_xy - a0, axis=1)[seen]),
         "truth_change_median_px": _median(change),
+        "moved_truth_change_px": change[moved_as_found],
     }
     return {"truth": truth, "unmarked": moved, "shifts": shifts}
 
@@ -302,7 +307,7 @@ def evaluate(
     runs: dict[tuple[str, str], PairRun] = {}
     truths: dict[str, object] = {}
     unmarked: dict[str, object] = {}
-    shifts: dict[str, dict[str, float]] = {}
+    shifts: dict[str, dict[str, Any]] = {}
     total = max(1, len(pairs) * len(methods))
     try:
         sent = pairs if executor.in_process else [_travelling(dp) for dp in pairs]
@@ -731,6 +736,20 @@ def unmarked_markdown(evaluation: Evaluation) -> list[str]:
     for name, s in evaluation.unmarked_shifts.items():
         lines.append(f"| {name} | {s['kept']} / {s['of']} | {_px(s['before_median_px'])} | "
                      f"{_px(s['after_median_px'])} | {_px(s['truth_change_median_px'])} |")
+    changes = [np.asarray(s["moved_truth_change_px"], float)
+               for s in evaluation.unmarked_shifts.values() if "moved_truth_change_px" in s]
+    moved = np.concatenate(changes) if changes else np.empty(0)
+    if len(moved):
+        lines += [
+            "",
+            f"A map exact on the unmarked photos would miss each marker as found by the change "
+            f"of its true displacement (to within the map's stretch over the before shift): "
+            f"over the {len(moved)} kept markers that moved more than {MOVED_PX:.0f} px as "
+            f"found, a median of {np.median(moved):.1f} px and a p90 of "
+            f"{np.percentile(moved, 90):.1f} px: as far as the truth moved onto the unmarked "
+            "photos is right, no registration of those photos can expect moved figures "
+            "against the markers as found much below these.",
+        ]
     return lines + [""]
 
 
