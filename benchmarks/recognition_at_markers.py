@@ -2,6 +2,7 @@
 
     python benchmarks/recognition_at_markers.py EVAL_OUT [DATASET] [--method dense]
                                                 [--as-found] [--bin-size 8]
+                                                [--after-bin-sizes 6,8,10,12,14]
 
 Reads the ``markers.csv`` of a ``woolview eval`` output folder (by default the one in
 ``unmarked/``: the marker truth moved onto the unmarked photos that the registration
@@ -22,6 +23,13 @@ sees; ``--as-found`` for the markers as found) and, for every moved marker of
   (by descriptor) within 60 px of where the method's map puts it (guided matching), and
   the match with the best ratio to the second nearest places the marker; whether that
   lands within 8 px of the truth.
+
+With ``--after-bin-sizes`` a second table reads the after photo's descriptors at other
+cell widths while the before marker keeps ``--bin-size``: wool that the pull lifted
+towards the camera or stretched shows larger in the after photo, and one that was
+pressed smaller. For each width it gives the distance at the truth and how often the
+window's best is the truth, and, over all widths, the distance at the truth of the best
+width.
 
 Printed per band of the method's error at the marker: the medians of those distances,
 the share whose window best is the truth, the share where the prediction looks more
@@ -132,6 +140,45 @@ def pair_rows(pair, markers: list[dict], bin_size: int, rng: np.random.Generator
                             at_prediction, guided_sift(pair, masks, bxy, pxy, axy)])
 
 
+def scaled_rows(pair, markers: list[dict], bin_size: int,
+                after_bins: list[int]) -> np.ndarray:
+    """(N, 1 + 2 * len(after_bins)): method error, then per after cell width the
+    distance at the truth and whether the window's best is the truth."""
+    fb = descriptor_field(pair.before, bin_size)
+    bxy = np.array([[float(m["before_x"]), float(m["before_y"])] for m in markers])
+    axy = np.array([[float(m["after_x"]), float(m["after_y"])] for m in markers])
+    desc = describe(fb, np.round(bxy).astype(np.int64))
+    a_int = np.round(axy).astype(np.int64)
+    allowed = np.ones(pair.shape, bool)
+    near, window = window_offsets(NEAR_PX, 2), window_offsets(WINDOW_PX, 2)
+    cols = [np.array([float(m["error_px"]) for m in markers])]
+    for bins in after_bins:
+        fa = descriptor_field(pair.after, bins)
+        cols.append(window_distances(fa, desc, a_int, near, allowed).min(1))
+        d = window_distances(fa, desc, a_int, window, allowed)
+        cols.append(np.hypot(*window[np.argmin(d, 1)].T) <= NEAR_PX)
+    return np.column_stack(cols)
+
+
+def print_scaled(rows: np.ndarray, method: str, bin_size: int, after_bins: list[int]) -> None:
+    err, per = rows[:, 0], rows[:, 1:]
+    at_truth, is_truth = per[:, 0::2], per[:, 1::2]
+    print(f"\nthe before marker's descriptor at {bin_size} px cells against the after "
+          "photo's at other widths: distance at the truth / window best is the truth")
+    print(f"| {method} error at the marker | n | "
+          + " | ".join(f"after cells {b} px" for b in after_bins)
+          + " | the best width's distance at the truth |")
+    print("| --- | --- | " + " | ".join("---" for _ in after_bins) + " | --- |")
+    for lo, hi in BANDS:
+        k = (err >= lo) & (err < hi)
+        if not k.any():
+            continue
+        band = f"{lo:g}-{hi:g} px" if np.isfinite(hi) else f">= {lo:g} px"
+        cells = " | ".join(f"{np.median(at_truth[k, i]):.3f} / {100 * is_truth[k, i].mean():.0f} %"
+                           for i in range(len(after_bins)))
+        print(f"| {band} | {k.sum()} | {cells} | {np.median(at_truth[k].min(1)):.3f} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("eval_out", type=Path, help="a `woolview eval` output folder")
@@ -140,16 +187,23 @@ def main() -> None:
     ap.add_argument("--as-found", action="store_true",
                     help="the markers as found instead of the truth on the unmarked photos")
     ap.add_argument("--bin-size", type=int, default=8, help="SIFT cell width (dense.bin_size)")
+    ap.add_argument("--after-bin-sizes", default="",
+                    help="comma-separated cell widths for the after photo's descriptors "
+                         "(a second table; e.g. 6,8,10,12,14)")
     args = ap.parse_args()
+    after_bins = [int(b) for b in args.after_bin_sizes.split(",") if b.strip()]
     table, by_pair = moved_markers_by_pair(args.eval_out, args.method, args.as_found)
     pairs = {dp.name: dp for dp in discover_dataset(dataset_path(args.dataset))}
     print(f"machine: {machine()}; {table}, method {args.method}, {len(by_pair)} pairs")
     rng = np.random.default_rng(0)
-    rows = []
+    rows, scaled = [], []
     for name in sorted(by_pair):
         if name not in pairs:
             raise SystemExit(f"pair {name} of {table} is not in the dataset")
-        rows.append(pair_rows(pairs[name].load(), by_pair[name], args.bin_size, rng))
+        pair = pairs[name].load()
+        rows.append(pair_rows(pair, by_pair[name], args.bin_size, rng))
+        if after_bins:
+            scaled.append(scaled_rows(pair, by_pair[name], args.bin_size, after_bins))
         print(f"  {name}: {len(rows[-1])} moved markers", flush=True)
     err, at_truth, best, is_truth, turned, turn, random, at_pred, guided = np.concatenate(rows).T
     print(f"\n| {args.method} error at the marker | n | descriptor distance at the truth "
@@ -168,6 +222,8 @@ def main() -> None:
               f"({np.median(np.abs(turn[k])):.0f} deg) | {np.median(random[k]):.3f} "
               f"| {np.median(at_pred[k]):.3f} | {100 * (at_pred[k] < at_truth[k]).mean():.0f} % "
               f"| {100 * guided[k].mean():.0f} % |")
+    if after_bins:
+        print_scaled(np.concatenate(scaled), args.method, args.bin_size, after_bins)
 
 
 if __name__ == "__main__":
