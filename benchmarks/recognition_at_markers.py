@@ -50,7 +50,8 @@ from scipy.spatial import cKDTree
 
 from woolview.core.config import preset
 from woolview.dense.candidates import window_distances, window_offsets
-from woolview.dense.descriptors import describe, describe_turned, descriptor_field
+from woolview.dense.descriptors import (DescriptorField, describe, describe_turned,
+                                        descriptor_field)
 from woolview.features import detect_pair
 from woolview.io.dataset import discover_dataset
 from woolview.pipeline import detection_scale
@@ -99,12 +100,13 @@ def guided_sift(pair, masks: tuple[np.ndarray, np.ndarray], bxy: np.ndarray,
     return placed
 
 
-def pair_rows(pair, markers: list[dict], bin_size: int, rng: np.random.Generator) -> np.ndarray:
+def pair_rows(pair, markers: list[dict], fb: DescriptorField, rng: np.random.Generator
+              ) -> np.ndarray:
     """(N, 9): method error, distance at the truth, best of the window, whether that best
     is the truth, best turned distance at the truth, its turn (deg), random distance,
-    distance at the method's prediction, whether guided SIFT places the marker."""
-    fb = descriptor_field(pair.before, bin_size)
-    fa = descriptor_field(pair.after, bin_size)
+    distance at the method's prediction, whether guided SIFT places the marker
+    (``fb``: the before photo's descriptor field)."""
+    fa = descriptor_field(pair.after, fb.bin_size)
     masks = fleece_masks(pair, preset("sparse").segment)
     bxy = np.array([[float(m["before_x"]), float(m["before_y"])] for m in markers])
     axy = np.array([[float(m["after_x"]), float(m["after_y"])] for m in markers])
@@ -140,11 +142,10 @@ def pair_rows(pair, markers: list[dict], bin_size: int, rng: np.random.Generator
                             at_prediction, guided_sift(pair, masks, bxy, pxy, axy)])
 
 
-def scaled_rows(pair, markers: list[dict], bin_size: int,
+def scaled_rows(pair, markers: list[dict], fb: DescriptorField,
                 after_bins: list[int]) -> np.ndarray:
     """(N, 1 + 2 * len(after_bins)): method error, then per after cell width the
     distance at the truth and whether the window's best is the truth."""
-    fb = descriptor_field(pair.before, bin_size)
     bxy = np.array([[float(m["before_x"]), float(m["before_y"])] for m in markers])
     axy = np.array([[float(m["after_x"]), float(m["after_y"])] for m in markers])
     desc = describe(fb, np.round(bxy).astype(np.int64))
@@ -201,9 +202,10 @@ def main() -> None:
         if name not in pairs:
             raise SystemExit(f"pair {name} of {table} is not in the dataset")
         pair = pairs[name].load()
-        rows.append(pair_rows(pair, by_pair[name], args.bin_size, rng))
+        fb = descriptor_field(pair.before, args.bin_size)
+        rows.append(pair_rows(pair, by_pair[name], fb, rng))
         if after_bins:
-            scaled.append(scaled_rows(pair, by_pair[name], args.bin_size, after_bins))
+            scaled.append(scaled_rows(pair, by_pair[name], fb, after_bins))
         print(f"  {name}: {len(rows[-1])} moved markers", flush=True)
     err, at_truth, best, is_truth, turned, turn, random, at_pred, guided = np.concatenate(rows).T
     print(f"\n| {args.method} error at the marker | n | descriptor distance at the truth "

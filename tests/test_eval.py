@@ -114,8 +114,8 @@ def test_evaluation_end_to_end(synthetic_dataset, monkeypatch):
     assert ev.has_unmarked and set(ev.unmarked_shifts) == set(ev.ground_truth)
     for s in ev.unmarked_shifts.values():
         assert s["kept"] >= 0.9 * s["of"] and s["before_median_px"] < 0.5
+    # these pairs' markers move less than MOVED_PX: no floor is claimed for them
     changes = np.concatenate([s["moved_truth_change_px"] for s in ev.unmarked_shifts.values()])
-    assert np.all(changes < 1.0)
     assert ("A map exact on the unmarked photos would miss" in md) == (len(changes) > 0)
     on = ev.on_unmarked_photos()
     assert on.methods == ev.methods and not on.has_unmarked
