@@ -28,6 +28,14 @@ def test_the_flow_preset_is_sparse_with_one_refinement_pass_and_the_gaps_stretch
     assert preset("dense").deform.tear_gap_stretch == 2.0
 
 
+def test_the_physics_preset_is_dense_with_the_simulation():
+    physics, dense = preset("physics"), preset("dense")
+    assert physics.simulate and not dense.simulate
+    assert physics.model_dump(exclude={"preset", "simulate"}) == dense.model_dump(
+        exclude={"preset", "simulate"})
+    assert physics.flow.passes == 2
+
+
 def test_every_preset_has_its_help_in_the_app():
     from woolview.app.help_texts import PRESET_HELP
 

@@ -378,6 +378,18 @@ _SPARSE: dict[str, Any] = {
     "deform.unsure_spline": True,
 }
 
+_DENSE: dict[str, Any] = {
+    "filter.method": "arap",
+    "deform.method": "arap",
+    "deform.unsure_spline": True,
+    "deform.tear_gap_stretch": 2.0,
+    "deform.tear_gap_spread_px": 16.0,
+    "densify": True,
+    "dense.growth_ratio": 0.9,
+    "refine": True,
+    "flow.passes": 2,
+}
+
 PRESETS: dict[str, dict[str, Any]] = {
     "rigid": {
         "filter.method": "ransac",
@@ -386,28 +398,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     "sparse": _SPARSE,
     "flow": {**_SPARSE, "refine": True, "deform.tear_gap_stretch": 1.5,
              "deform.tear_gap_spread_px": 16.0},
-    "dense": {
-        "filter.method": "arap",
-        "deform.method": "arap",
-        "deform.unsure_spline": True,
-        "deform.tear_gap_stretch": 2.0,
-        "deform.tear_gap_spread_px": 16.0,
-        "densify": True,
-        "dense.growth_ratio": 0.9,
-        "refine": True,
-        "flow.passes": 2,
-    },
-    "physics": {
-        "filter.method": "arap",
-        "deform.method": "arap",
-        "deform.unsure_spline": True,
-        "deform.tear_gap_stretch": 2.0,
-        "deform.tear_gap_spread_px": 16.0,
-        "densify": True,
-        "dense.growth_ratio": 0.9,
-        "simulate": True,
-        "refine": True,
-    },
+    "dense": _DENSE,
+    "physics": {**_DENSE, "simulate": True},
 }
 """Named variants (the thesis's, and ``flow``): ``rigid`` = SIFT + RANSAC + affine;
 ``sparse`` = SIFT + ARAP filter + ARAP deformation (chapter 3 with the section 4.6
