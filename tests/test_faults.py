@@ -523,6 +523,29 @@ def test_ctrl_c_says_interrupted(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     assert not (tmp_path / "out").exists()  # made for the run, removed while still empty
 
 
+def test_ctrl_c_leaves_no_temporary_of_a_killed_run(tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """A run that claims a folder removes what a killed run left there before it works,
+    so a Ctrl-C during the registration leaves no temporary behind either."""
+    import woolview.pipeline
+
+    def interrupted(*args: Any, **kwargs: Any) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(woolview.pipeline, "register", interrupted)
+    before, after = _pair(tmp_path)
+    out = tmp_path / "out"
+    out.mkdir()
+    stale = [out / ".overlay.png.29nwlt3k.tmp", out / ".woolview-probe-x1y2.tmp"]
+    for p in stale:
+        p.write_bytes(b"left by a killed run")
+    mine = out / ".notes.txt.tmp"  # not one of woolview's files: left alone
+    mine.write_bytes(b"the user's")
+    res = runner.invoke(app, _register(before, after, out))
+    assert res.exit_code == 130 and res.stderr.strip() == "error: interrupted"
+    assert not any(p.exists() for p in stale) and mine.read_bytes() == b"the user's"
+
+
 def test_grey_photos_register(tmp_path: Path, earlier_result: Path) -> None:
     """Grey photos load as three equal channels; the fleece is found by brightness."""
     paths = []

@@ -13,11 +13,12 @@ marked while it is written:
 
 1. the folder is checked before any work (:func:`prepare_output_dir`): it is a
    folder or can be made, it is writable, and no output would overwrite an input;
+   temporaries of these files left by a killed run are removed then, so a run
+   interrupted later leaves none;
 2. ``INCOMPLETE.txt`` is written and an older ``manifest.json`` removed, so a
    rerun that is killed half-way cannot leave an old manifest beside new files;
-3. temporaries of these files left by a killed run are removed;
-4. the files are written, the folder synced, ``manifest.json`` written;
-5. ``INCOMPLETE.txt`` is removed.
+3. the files are written, the folder synced, ``manifest.json`` written;
+4. ``INCOMPLETE.txt`` is removed.
 
 A kill at any moment leaves either a complete folder or one that
 :func:`load_result` refuses (``INCOMPLETE.txt`` present or no manifest), and the
@@ -98,7 +99,9 @@ _INCOMPLETE_TEXT = (
 
 def prepare_output_dir(out_dir: str | Path, *, inputs: Sequence[str | Path | None] = (),
                        names: Sequence[str] = _OWN_NAMES) -> Path:
-    """Check that ``out_dir`` can take the outputs, creating it if needed.
+    """Check that ``out_dir`` can take the outputs, creating it if needed, and remove
+    the temporaries of ``names`` that a killed run left in it (:func:`clean_temporaries`;
+    one writer per folder at a time).
 
     Parameters
     ----------
@@ -142,6 +145,7 @@ def prepare_output_dir(out_dir: str | Path, *, inputs: Sequence[str | Path | Non
             os.unlink(probe)
     except OSError as exc:
         raise OutputError(f"output folder {out} is not writable: {exc.strerror or exc}") from None
+    clean_temporaries(out, names)
     return out
 
 
@@ -257,7 +261,6 @@ def save_result(
     out = prepare_output_dir(out_dir, inputs=(pair.before_path, pair.after_path))
     atomic_write_text(out / INCOMPLETE, _INCOMPLETE_TEXT)
     _unlink(out / MANIFEST)
-    clean_temporaries(out)
     paths = {key: out / name for key, name in RESULT_FILES.items()}
     if result.confidence is None:  # a fit of given correspondences (the app's re-fit)
         confidence = registration_confidence(result)
