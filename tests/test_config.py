@@ -56,6 +56,7 @@ def test_overrides():
     [
         ({"deform.method": "magic"}, "deform.method"),
         ({"filter.k": 1}, "filter.k"),
+        ({"deform.support_origins": ["gps"]}, "deform.support_origins"),
         ({"nosuch.key": 1}, "unknown configuration section"),
         ({"filter.nosuch": 1}, "unknown configuration key"),
     ],

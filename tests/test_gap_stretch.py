@@ -182,6 +182,33 @@ def test_fit_and_map_stretches_the_final_fit_only():
     assert not isinstance(preview, GapStretch)
 
 
+def test_simulated_correspondences_leave_the_gap_stretched():
+    """A simulated correspondence in the gap is fitted but does not hold the wool there
+    (``deform.support_origins``): the gap stretches as if it were not there."""
+    yy, xx = np.mgrid[4:H:8, 4:200:8]
+    p = np.column_stack([xx.ravel(), yy.ravel()]).astype(np.float64)
+    before_mask = np.zeros((H, W), bool)
+    before_mask[20:220, 20:460] = True
+    p = p[before_mask[p[:, 1].astype(int), p[:, 0].astype(int)]]
+    after_mask = np.zeros((H, W), bool)
+    after_mask[20:220, 20:380] = True
+    sim = np.array([[300.0, 100.0], [300.0, 140.0], [320.0, 120.0]])
+    observed = Matches(p, p + SHIFT)
+    both = Matches.concatenate([observed, Matches(sim, sim + SHIFT, origin="physics")])
+    cfg = preset("sparse").with_overrides({"deform.method": "affine",
+                                           "deform.unsure_spline": False,
+                                           "deform.tear_gap_stretch": 1.5})
+    alone, _ = fit_and_map(observed, before_mask, after_mask, cfg)
+    held, _ = fit_and_map(both, before_mask, after_mask, cfg)
+    np.testing.assert_allclose(held.correction, alone.correction, atol=1e-4)
+    support = cfg.with_overrides({"deform.support_origins": ["sparse", "physics"]})
+    off, _ = fit_and_map(both, before_mask, after_mask, support)
+    probe = np.array([[305.0, 120.0]])
+    plain = off.model.transform(probe)
+    assert abs(off.transform(probe) - plain).max() < 2.0
+    assert held.transform(probe)[0, 0] - plain[0, 0] > 30.0
+
+
 def test_setting_is_validated():
     with pytest.raises((ConfigError, ValueError)):
         RegistrationConfig().with_overrides({"deform.tear_gap_stretch": 0.5})

@@ -219,3 +219,36 @@ def test_confidence_measures_the_model_beneath_a_blend():
     # measured on the blended map instead, the stretch would look followed
     on_map = confidence_map(mask, result.map_x, result.map_y, m, removed=result.removed)
     assert np.nanmean(on_map) > np.nanmean(got)
+
+
+def test_simulated_correspondences_are_fitted_but_do_not_hold_the_wool():
+    """Rows of an origin outside ``deform.support_origins`` (by default the simulation's)
+    join the fit but not the spline or the confidence: the wool beside them stays unsure."""
+    from woolview.core.types import ImagePair
+    from woolview.fitting import fit
+
+    mask, m = _arap_case()
+    sim = m.before_xy[:, 0] > 330
+    origin = np.where(sim, "physics", "dense")
+    labelled = Matches(m.before_xy, m.after_xy, origin=origin)
+    cfg = preset("sparse").with_overrides({"deform.method": "affine", "deform.unsure_spline": True})
+    assert cfg.deform.support_origins == ["sparse", "dense", "manual"]
+    rgb = np.zeros((H, W, 3), np.uint8)
+    held = fit(ImagePair(rgb, rgb), labelled, cfg, masks=(mask, mask))
+    every = fit(ImagePair(rgb, rgb), labelled, cfg.with_overrides(
+        {"deform.support_origins": ["dense", "physics"]}), masks=(mask, mask))
+    # one fit, two splines: the simulation's rows moved the model as much as any other
+    model = model_of(held.deformation)
+    np.testing.assert_allclose(model.transform(m.before_xy),
+                               model_of(every.deformation).transform(m.before_xy))
+    expected = blend_spline(model, m.before_xy[~sim], m.after_xy[~sim], mask)
+    np.testing.assert_array_equal(held.deformation.correction, expected.correction)
+    assert not np.array_equal(held.deformation.correction, every.deformation.correction)
+    # the confidence counts only the rows that hold the wool
+    res = np.linalg.norm(model.transform(m.before_xy[~sim]) - m.after_xy[~sim], axis=1)
+    want = confidence_map(mask, held.map_x, held.map_y, labelled.subset(~sim),
+                          removed=held.removed, residuals=res)
+    got = registration_confidence(held)
+    np.testing.assert_allclose(got[mask], want[mask])
+    right = mask & (np.arange(W)[None, :] > 360)
+    assert np.nanmean(got[right]) < 0.5 * np.nanmean(registration_confidence(every)[right])

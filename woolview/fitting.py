@@ -57,6 +57,7 @@ __all__ = [
     "fit_deformation",
     "fleece_masks",
     "map_wool",
+    "support_weights",
 ]
 
 FIT_STAGES = ("segment", "deform", "map", "skirting")
@@ -247,6 +248,18 @@ def correspondence_weights(correspondences: Matches, config: RegistrationConfig)
     return correspondences.weight * per_origin if len(correspondences) else np.zeros(0)
 
 
+def support_weights(correspondences: Matches, config: RegistrationConfig) -> np.ndarray:
+    """:func:`correspondence_weights`, 0 for the rows whose origin is not one of
+    ``deform.support_origins``: the rows that hold the wool where they lie, for the
+    spline where the fit is unsure, the gaps' stretch and the confidence. A simulated
+    correspondence is fitted like any other but is not evidence of where the wool went,
+    so the wool beside it is still stretched and counted as unsure."""
+    w = correspondence_weights(correspondences, config)
+    if not len(w):
+        return w
+    return w * np.isin(correspondences.origin, config.deform.support_origins)
+
+
 def fit_deformation(
     correspondences: Matches,
     before_mask: np.ndarray,
@@ -314,10 +327,11 @@ def fit_deformation(
     )
 
 
-def _usable(correspondences: Matches, config: RegistrationConfig
+def _usable(correspondences: Matches, config: RegistrationConfig, *, support: bool = False
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Before and after points and weights of the rows a deformation is fitted to."""
-    w = correspondence_weights(correspondences, config)
+    """Before and after points and weights of the rows a deformation is fitted to (with
+    ``support``, of those that also hold the wool: :func:`support_weights`)."""
+    w = (support_weights if support else correspondence_weights)(correspondences, config)
     use = w > 0
     return correspondences.before_xy[use], correspondences.after_xy[use], w[use]
 
@@ -344,7 +358,8 @@ def fit_and_map(
     ``deform.unsure_spline`` the map then follows a local spline through the
     correspondences where the fit is unsure (:func:`woolview.deform.blend_spline`), and
     with ``deform.tear_gap_stretch`` it stretches on into the gaps beside the tear that no
-    correspondence holds (:func:`woolview.deform.stretch_gaps`).
+    correspondence holds (:func:`woolview.deform.stretch_gaps`). The spline and the
+    stretch take only the correspondences that hold the wool (:func:`support_weights`).
 
     Parameters are those of :func:`fit_deformation` and :func:`map_wool`;
     ``stretch=False`` leaves the second fit, the spline and the gaps' stretch out (a
@@ -356,7 +371,8 @@ def fit_and_map(
         deformation = fit_deformation(correspondences, before_mask, config,
                                       warm_start=warm_start, iterations=iterations, tol=tol,
                                       progress=progress, cancel=cancel)
-        p, q, _ = _usable(correspondences, config)
+        q = _usable(correspondences, config)[1]
+        held_p, held_q, _ = _usable(correspondences, config, support=True)
         dc = config.deform
         zone = dc.tear_stretch_px
         if (stretch and zone > 0 and isinstance(deformation, ARAPDeformation)
@@ -373,14 +389,15 @@ def fit_and_map(
             if disagreement is not None:
                 gone = map_wool(deformation, before_mask, after_mask, config.skirting,
                                 scale=_ZONE_SCALE, cancel=cancel).removed
-            deformation = blend_spline(deformation, p, q, before_mask,
+            deformation = blend_spline(deformation, held_p, held_q, before_mask,
                                        disagreement=disagreement, removed=gone)
         if stretch and dc.tear_gap_stretch != 1.0 and not isinstance(deformation,
                                                                     IdentityDeformation):
             coarse = map_wool(deformation, before_mask, after_mask, config.skirting,
                               scale=_ZONE_SCALE, cancel=cancel)
             deformation = stretch_gaps(
-                deformation, p, coarse.map_x, coarse.map_y, coarse.removed, after_mask, stretch=dc.tear_gap_stretch,
+                deformation, held_p, coarse.map_x, coarse.map_y, coarse.removed, after_mask,
+                stretch=dc.tear_gap_stretch,
                 support_px=dc.tear_gap_support_px, band_px=dc.tear_gap_band_px,
                 spread_px=dc.tear_gap_spread_px, scale=coarse.scale)
     wool = map_wool(deformation, before_mask, after_mask, config.skirting, scale=scale,

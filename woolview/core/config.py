@@ -123,6 +123,12 @@ class DeformConfig(_Stage):
         default_factory=lambda: {"sparse": 1.0, "dense": 1.0, "physics": 1.0, "manual": 1.0},
         description="weight of a correspondence by its origin, multiplying its own weight",
     )
+    support_origins: list[Literal["sparse", "dense", "physics", "manual"]] = Field(
+        default_factory=lambda: ["sparse", "dense", "manual"],
+        description="origins whose correspondences hold the wool where they lie: the unsure "
+                    "spline runs through them, the gaps' stretch starts from them and the "
+                    "confidence counts them (the simulation's are a model's, not the photos')",
+    )
 
     @field_validator("origin_weights")
     @classmethod

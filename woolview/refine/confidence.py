@@ -166,9 +166,9 @@ def registration_confidence(result: "RegistrationResult", *,
         without it the flow disagreement the result was fitted with
         (``result.disagreement``: a re-solve or re-fit of a refined run keeps it).
     """
-    from ..fitting import correspondence_weights
+    from ..fitting import support_weights
 
-    weights = correspondence_weights(result.correspondences, result.config)
+    weights = support_weights(result.correspondences, result.config)
     residuals = None
     model = model_of(result.deformation)
     if model is not result.deformation:
