@@ -1,0 +1,196 @@
+"""Each pair's moved median, this checkout against a baseline commit, on today's marker truth.
+
+    python benchmarks/baseline_by_pair.py [DATASET] [--baseline 2037ec6] [--preset dense]
+                                          [--eval OUT --method dense] [--work DIR]
+                                          [--pairs fleece03/00,fleece04]
+
+A baseline's own ``woolview eval`` scores it against the marker truth of its own day. The
+truth has changed since (the marker detection and pairing, and the truth on the unmarked
+photos), so a pair's figure from then and one from now can differ by the truth alone. This
+script registers every pair with both trees, then scores both maps with this checkout's
+truth, as found and on the unmarked photos (``woolview.markers.truth.load_marker_truths``,
+the same as ``woolview eval``): a marker counts as moved when its true displacement on that
+truth passes ``MOVED_PX``, and markers the map leaves undefined are left out.
+
+The baseline (default ``2037ec6``, the code as of issue 15) is checked out with ``git
+worktree add --detach`` into ``--work`` and registers each pair with ``python -m
+woolview.cli register BEFORE AFTER -o DIR --preset P -q`` and ``PYTHONPATH`` at it; this
+checkout does the same. Both use their shipped dense classifier, trained on all the shared
+fleeces (the baseline had no other). ``--eval OUT`` also lists ``--method``'s figures from a
+``woolview eval`` folder, such as one scored with classifiers that never saw the pair's
+fleece (``--held-out-models``). With ``--work`` the registrations are kept there and not
+made again on the next run (delete the folder after a code change).
+
+Printed: per pair, the moved markers and their median error for each tree and truth, the
+change, and the pairs more than 2 px worse than the baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import subprocess
+import sys
+import tempfile
+from collections import defaultdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from _common import ROOT, dataset_path, machine
+
+DEFAULT_BASELINE = "2037ec6"
+WORSE_PX = 2.0
+"""A pair whose moved median rises by more than this is listed (issue 15's limit)."""
+
+
+def _git(*args: str) -> str:
+    return subprocess.run(["git", "-C", str(ROOT), *args], check=True, capture_output=True,
+                          text=True).stdout.strip()
+
+
+def _register(tree: Path, before: Path, after: Path, preset: str, out: Path) -> None:
+    if (out / "registration.npz").is_file():
+        return
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    done = subprocess.run(
+        [sys.executable, "-m", "woolview.cli", "register", str(before), str(after), "-o",
+         str(out), "--preset", preset, "-q"],
+        env=env, cwd=tempfile.gettempdir(), capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"{tree.name}: register {before} failed:\n{done.stderr[-2000:]}")
+
+
+def _at(m: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    pts = np.asarray(xy, np.float32).reshape(1, -1, 2)
+    return cv2.remap(np.asarray(m, np.float32), pts[..., 0], pts[..., 1], cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).ravel()
+
+
+def moved_errors(map_x: np.ndarray, map_y: np.ndarray, truth) -> np.ndarray:
+    """The errors of a map at a truth's moved markers seen after (NaN-free)."""
+    from woolview.eval.markers_error import MOVED_PX
+
+    seen = ~truth.removed
+    b, a = truth.before_xy[seen], truth.after_xy[seen]
+    if not len(b):
+        return np.zeros(0)
+    pred = np.column_stack([_at(map_x, b), _at(map_y, b)])
+    err = np.linalg.norm(pred - a, axis=1)
+    moved = (np.linalg.norm(a - b, axis=1) > MOVED_PX) & np.isfinite(err)
+    return err[moved]
+
+
+def _from_eval(out: Path, method: str) -> dict[tuple[str, str], list[float]]:
+    errors: dict[tuple[str, str], list[float]] = defaultdict(list)
+    for truth, table in (("found", out / "markers.csv"), ("unmarked", out / "unmarked/markers.csv")):
+        if not table.is_file():
+            raise SystemExit(f"no {table}")
+        with open(table, newline="") as f:
+            for row in csv.DictReader(f):
+                if row["method"] == method and row["moved"] == "True" and row["error_px"]:
+                    errors[(row["pair"], truth)].append(float(row["error_px"]))
+    if not errors:
+        raise SystemExit(f"no moved markers of method {method!r} in {out}")
+    return errors
+
+
+def _median(v) -> float:
+    return float(np.median(v)) if len(v) else float("nan")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("dataset", nargs="?")
+    ap.add_argument("--baseline", default=DEFAULT_BASELINE)
+    ap.add_argument("--preset", default="dense")
+    ap.add_argument("--eval", type=Path, help="a woolview eval folder to list beside")
+    ap.add_argument("--method", default="dense", help="the --eval folder's method")
+    ap.add_argument("--work", type=Path, help="keep the registrations here")
+    ap.add_argument("--pairs", help="only these pairs or fleeces, comma-separated")
+    args = ap.parse_args()
+
+    from woolview.io.dataset import discover_dataset
+    from woolview.markers.truth import load_marker_truths
+
+    pairs = discover_dataset(dataset_path(args.dataset))
+    if args.pairs:
+        want = [p.strip() for p in args.pairs.split(",") if p.strip()]
+        pairs = [p for p in pairs if any(p.name == w or p.fleece == w for w in want)]
+    if not pairs:
+        raise SystemExit("no pairs")
+    if _git("cat-file", "-t", args.baseline) != "commit":
+        raise SystemExit(f"--baseline {args.baseline} is not a commit")
+    rev = _git("rev-parse", "--short", args.baseline)
+    head = _git("rev-parse", "--short", "HEAD")
+    dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
+    work = args.work or Path(tempfile.mkdtemp(prefix="woolview-baseline-by-pair-"))
+    worktree = work / f"tree-{rev}"
+    if not worktree.is_dir():
+        _git("worktree", "add", "--detach", str(worktree), args.baseline)
+    trees = {"baseline": worktree, "now": ROOT}
+    listed = _from_eval(args.eval, args.method) if args.eval else None
+    print(f"machine: {machine()}; preset {args.preset}; baseline {args.baseline}, now the "
+          f"working tree of {head}{' + uncommitted edits' if dirty else ''}; both scored "
+          "on this checkout's marker truth")
+    errors: dict[tuple[str, str, str], np.ndarray] = {}
+    try:
+        for dp in pairs:
+            pair = dp.load()
+            truth, on_unmarked = load_marker_truths(dp, (pair.before, pair.after))
+            truths = {"found": truth, "unmarked": None if on_unmarked is None else on_unmarked[0]}
+            for name, tree in trees.items():
+                out = work / name / dp.name.replace("/", "_")
+                _register(tree, dp.before, dp.after, args.preset, out)
+                with np.load(out / "registration.npz") as z:
+                    mx, my = z["map_x"], z["map_y"]
+                for t, tr in truths.items():
+                    errors[(dp.name, name, t)] = (np.zeros(0) if tr is None
+                                                  else moved_errors(mx, my, tr))
+            print(f"  {dp.name} registered and scored", flush=True)
+    finally:
+        if args.work is None:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
+                            str(worktree)], capture_output=True)
+
+    cols = ["baseline", "now"] + (["eval"] if listed else [])
+    for t, title in (("found", "markers as found"), ("unmarked", "truth on the unmarked photos")):
+        print(f"\nmoved median px, {title} (moved markers in brackets; change against the "
+              "baseline):\n")
+        head_cells = ["baseline", "now", "now - baseline"]
+        if listed:
+            head_cells += [f"eval {args.method}", "eval - baseline"]
+        print("| pair | " + " | ".join(head_cells) + " |")
+        print("|" + " --- |" * (len(head_cells) + 1))
+        worse: dict[str, list[str]] = {c: [] for c in cols[1:]}
+        pooled: dict[str, list[float]] = {c: [] for c in cols}
+        for dp in pairs:
+            b = errors[(dp.name, "baseline", t)]
+            n = errors[(dp.name, "now", t)]
+            e = np.asarray(listed.get((dp.name, t), [])) if listed else None
+            row = [f"{_median(b):.1f} ({len(b)})", f"{_median(n):.1f} ({len(n)})",
+                   f"{_median(n) - _median(b):+.1f}"]
+            pooled["baseline"].extend(b)
+            pooled["now"].extend(n)
+            if _median(n) - _median(b) > WORSE_PX:
+                worse["now"].append(f"{dp.name} {_median(n) - _median(b):+.1f}")
+            if e is not None:
+                pooled["eval"].extend(e)
+                row += [f"{_median(e):.1f} ({len(e)})", f"{_median(e) - _median(b):+.1f}"]
+                if _median(e) - _median(b) > WORSE_PX:
+                    worse["eval"].append(f"{dp.name} {_median(e) - _median(b):+.1f}")
+            print(f"| {dp.name} | " + " | ".join(row) + " |")
+        cells = [f"{_median(pooled[c]):.1f} ({len(pooled[c])})" for c in cols]
+        print("| pooled | " + " | ".join(
+            [cells[0], cells[1], f"{_median(pooled['now']) - _median(pooled['baseline']):+.1f}"]
+            + ([cells[2], f"{_median(pooled['eval']) - _median(pooled['baseline']):+.1f}"]
+               if listed else [])) + " |")
+        for c, items in worse.items():
+            print(f"\n{c}: pairs more than {WORSE_PX:g} px worse than the baseline: "
+                  f"{', '.join(items) if items else 'none'}")
+
+
+if __name__ == "__main__":
+    main()
