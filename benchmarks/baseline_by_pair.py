@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import csv
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -154,6 +155,7 @@ def main() -> None:
         if args.work is None:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
                             str(worktree)], capture_output=True)
+            shutil.rmtree(work, ignore_errors=True)
 
     cols = ["baseline", "now"] + (["eval"] if listed else [])
     for t, title in (("found", "markers as found"), ("unmarked", "truth on the unmarked photos")):
