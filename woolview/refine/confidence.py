@@ -155,7 +155,9 @@ def registration_confidence(result: "RegistrationResult", *,
     The agreement term measures the fitted model's residuals: under a spline blend
     (:class:`woolview.deform.SplineBlend`) those of the model beneath it, so the
     confidence still says where the model could not follow the correspondences (and
-    where the spline took over).
+    where the spline took over). Only the correspondences that hold the wool count
+    (:func:`woolview.fitting.support_weights`): a simulated one does not make the wool
+    beside it sure.
 
     Parameters
     ----------
