@@ -16,8 +16,9 @@ PRESET_HELP: dict[str, str] = {
              "sparse ones near the skirting edge by a trained classifier, where the wool's "
              "look is distinctive; wool beside the tear that no correspondence holds "
              "stretches on. Slower, finer near the edge.",
-    "physics": "physics (thesis ch. 5): dense, plus correspondences from a simulation of "
-               "the wool being pulled (AnisoMPM). Slowest.",
+    "physics": "physics (thesis ch. 5, experimental): dense, plus correspondences from a "
+               "simulation of the wool being pulled (AnisoMPM); on the shared fleeces no "
+               "more accurate than dense. Slowest.",
 }
 DETECTOR_HELP: dict[str, str] = {
     "sift": "SIFT: scale-invariant keypoints and descriptors (the default; best on wool)",
