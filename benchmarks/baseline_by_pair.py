@@ -2,7 +2,7 @@
 
     python benchmarks/baseline_by_pair.py [DATASET] [--baseline 2037ec6] [--preset dense]
                                           [--eval OUT --method dense] [--work DIR]
-                                          [--pairs fleece03/00,fleece04]
+                                          [--pairs fleece03/00,fleece04] [--held-out-train]
 
 A baseline's own ``woolview eval`` scores it against the marker truth of its own day. The
 truth has changed since (the marker detection and pairing, and the truth on the unmarked
@@ -16,7 +16,12 @@ The baseline (default ``2037ec6``, the code as of issue 15) is checked out with 
 worktree add --detach`` into ``--work`` and registers each pair with ``python -m
 woolview.cli register BEFORE AFTER -o DIR --preset P -q`` and ``PYTHONPATH`` at it; this
 checkout does the same. Both use their shipped dense classifier, trained on all the shared
-fleeces (the baseline had no other). ``--eval OUT`` also lists ``--method``'s figures from a
+fleeces. With ``--held-out-train`` the baseline scores each fleece with a classifier of its
+own code trained without it instead: per fleece, a worktree of its own, a folder that
+links the other fleeces, and the baseline's training command run on it, which writes over
+the worktree's shipped classifier (the default suits ``2037ec6``; for another baseline
+give its ``woolview.cli`` arguments, with ``{dataset}``, ``{tree}`` and ``{val}``, a fleece
+for the AUC it reports). ``--eval OUT`` also lists ``--method``'s figures from a
 ``woolview eval`` folder, such as one scored with classifiers that never saw the pair's
 fleece (``--held-out-models``). With ``--work`` the registrations are kept there and not
 made again on the next run (delete the folder after a code change).
@@ -43,6 +48,9 @@ import numpy as np
 from _common import ROOT, dataset_path, machine
 
 DEFAULT_BASELINE = "2037ec6"
+DEFAULT_TRAIN = "train-dense {dataset} -o {tree}/resources/dense_mlp.pt --val-fleeces {val} -q"
+"""``2037ec6``'s ``train-dense``, writing over its shipped classifier (another baseline may
+keep its classifier elsewhere: give its arguments)."""
 WORSE_PX = 2.0
 """A pair whose moved median rises by more than this is listed (issue 15's limit)."""
 
@@ -62,6 +70,27 @@ def _register(tree: Path, before: Path, after: Path, preset: str, out: Path) -> 
         env=env, cwd=tempfile.gettempdir(), capture_output=True, text=True)
     if done.returncode != 0:
         raise SystemExit(f"{tree.name}: register {before} failed:\n{done.stderr[-2000:]}")
+
+
+def _train_without(tree: Path, ds: Path, root: Path, fleece: str, fleeces: list[str],
+                   template: str) -> None:
+    """The baseline's own classifier, trained on a folder that links every fleece but
+    ``fleece``, written where the baseline reads its shipped one."""
+    others = [f for f in fleeces if f != fleece]
+    if not others:
+        raise SystemExit(f"no fleece besides {fleece} to train on")
+    ds.mkdir(parents=True, exist_ok=True)
+    for f in others:
+        link = ds / f
+        if not link.exists():
+            link.symlink_to(root.resolve() / f, target_is_directory=True)
+    cmd = template.format(dataset=ds, tree=tree, val=others[-1]).split()
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    print(f"  training {tree.name}'s classifier without {fleece}", flush=True)
+    done = subprocess.run([sys.executable, "-m", "woolview.cli", *cmd], env=env,
+                          cwd=tempfile.gettempdir(), capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"training without {fleece} failed:\n{done.stderr[-2000:]}")
 
 
 def _at(m: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -111,12 +140,16 @@ def main() -> None:
     ap.add_argument("--method", default="dense", help="the --eval folder's method")
     ap.add_argument("--work", type=Path, help="keep the registrations here")
     ap.add_argument("--pairs", help="only these pairs or fleeces, comma-separated")
+    ap.add_argument("--held-out-train", nargs="?", const=DEFAULT_TRAIN, default=None,
+                    metavar="ARGS", help="train the baseline's classifier without each "
+                    f"scored fleece: its CLI's arguments (default {DEFAULT_TRAIN!r})")
     args = ap.parse_args()
 
     from woolview.io.dataset import discover_dataset
     from woolview.markers.truth import load_marker_truths
 
-    pairs = discover_dataset(dataset_path(args.dataset))
+    root = dataset_path(args.dataset)
+    pairs = discover_dataset(root)
     if args.pairs:
         want = [p.strip() for p in args.pairs.split(",") if p.strip()]
         pairs = [p for p in pairs if any(p.name == w or p.fleece == w for w in want)]
@@ -128,22 +161,36 @@ def main() -> None:
     head = _git("rev-parse", "--short", "HEAD")
     dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
     work = args.work or Path(tempfile.mkdtemp(prefix="woolview-baseline-by-pair-"))
-    worktree = work / f"tree-{rev}"
-    if not worktree.is_dir():
-        _git("worktree", "add", "--detach", str(worktree), args.baseline)
-    trees = {"baseline": worktree, "now": ROOT}
     listed = _from_eval(args.eval, args.method) if args.eval else None
-    print(f"machine: {machine()}; preset {args.preset}; baseline {args.baseline}, now the "
+    held_out = args.held_out_train is not None
+    print(f"machine: {machine()}; preset {args.preset}; baseline {args.baseline}"
+          f"{' with a classifier trained without each fleece' if held_out else ''}, now the "
           f"working tree of {head}{' + uncommitted edits' if dirty else ''}; both scored "
           "on this checkout's marker truth")
+    made: list[Path] = []
+
+    def baseline_tree(fleece: str) -> tuple[Path, Path]:
+        """The baseline's tree for a fleece and the folder of its registrations."""
+        fold = work / f"without-{fleece}" if held_out else work
+        tree = fold / f"tree-{rev}"
+        if not tree.is_dir():
+            _git("worktree", "add", "--detach", str(tree), args.baseline)
+            made.append(tree)
+        if held_out and not (fold / "trained").is_file():
+            _train_without(tree, fold / "ds", root, fleece, fleeces, args.held_out_train)
+            (fold / "trained").write_text("")
+        return tree, fold / "baseline"
+
+    fleeces = sorted({p.fleece for p in discover_dataset(root)})
     errors: dict[tuple[str, str, str], np.ndarray] = {}
     try:
         for dp in pairs:
             pair = dp.load()
             truth, on_unmarked = load_marker_truths(dp, (pair.before, pair.after))
             truths = {"found": truth, "unmarked": None if on_unmarked is None else on_unmarked[0]}
-            for name, tree in trees.items():
-                out = work / name / dp.name.replace("/", "_")
+            for name in ("baseline", "now"):
+                tree, outs = baseline_tree(dp.fleece) if name == "baseline" else (ROOT, work / "now")
+                out = outs / dp.name.replace("/", "_")
                 _register(tree, dp.before, dp.after, args.preset, out)
                 with np.load(out / "registration.npz") as z:
                     mx, my = z["map_x"], z["map_y"]
@@ -153,8 +200,9 @@ def main() -> None:
             print(f"  {dp.name} registered and scored", flush=True)
     finally:
         if args.work is None:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
-                            str(worktree)], capture_output=True)
+            for tree in made:
+                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
+                                str(tree)], capture_output=True)
             shutil.rmtree(work, ignore_errors=True)
 
     cols = ["baseline", "now"] + (["eval"] if listed else [])
