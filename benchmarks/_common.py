@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import os
 import platform
+import subprocess
 from collections import defaultdict
 from pathlib import Path
 
@@ -17,6 +18,12 @@ def dataset_path(arg: str | None = None) -> Path:
     if not path.is_dir():
         raise SystemExit(f"dataset not found at {path}; pass its folder as the first argument")
     return path
+
+
+def git(*args: str) -> str:
+    """``git -C ROOT ARGS``'s output, stripped (a failure raises)."""
+    return subprocess.run(["git", "-C", str(ROOT), *args], check=True, capture_output=True,
+                          text=True).stdout.strip()
 
 
 def machine() -> str:

@@ -10,7 +10,8 @@ photos), so a pair's figure from then and one from now can differ by the truth a
 script registers every pair with both trees, then scores both maps with this checkout's
 truth, as found and on the unmarked photos (``woolview.markers.truth.load_marker_truths``,
 the same as ``woolview eval``): a marker counts as moved when its true displacement on that
-truth passes ``MOVED_PX``, and markers the map leaves undefined are left out.
+truth passes ``MOVED_PX``, each map is read at the markers as ``eval`` reads it
+(``woolview.eval.metrics.sample_map``), and markers it leaves undefined are left out.
 
 The baseline (default ``2037ec6``, the code as of issue 15) is checked out with ``git
 worktree add --detach`` into ``--work`` and registers each pair with ``python -m
@@ -42,10 +43,9 @@ import tempfile
 from collections import defaultdict
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from _common import ROOT, dataset_path, machine
+from _common import ROOT, dataset_path, git, machine
 
 DEFAULT_BASELINE = "2037ec6"
 DEFAULT_TRAIN = "train-dense {dataset} -o {tree}/resources/dense_mlp.pt --val-fleeces {val} -q"
@@ -53,11 +53,6 @@ DEFAULT_TRAIN = "train-dense {dataset} -o {tree}/resources/dense_mlp.pt --val-fl
 keep its classifier elsewhere: give its arguments)."""
 WORSE_PX = 2.0
 """A pair whose moved median rises by more than this is listed (issue 15's limit)."""
-
-
-def _git(*args: str) -> str:
-    return subprocess.run(["git", "-C", str(ROOT), *args], check=True, capture_output=True,
-                          text=True).stdout.strip()
 
 
 def _register(tree: Path, before: Path, after: Path, preset: str, out: Path) -> None:
@@ -93,21 +88,16 @@ def _train_without(tree: Path, ds: Path, root: Path, fleece: str, fleeces: list[
         raise SystemExit(f"training without {fleece} failed:\n{done.stderr[-2000:]}")
 
 
-def _at(m: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    pts = np.asarray(xy, np.float32).reshape(1, -1, 2)
-    return cv2.remap(np.asarray(m, np.float32), pts[..., 0], pts[..., 1], cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).ravel()
-
-
 def moved_errors(map_x: np.ndarray, map_y: np.ndarray, truth) -> np.ndarray:
     """The errors of a map at a truth's moved markers seen after (NaN-free)."""
     from woolview.eval.markers_error import MOVED_PX
+    from woolview.eval.metrics import sample_map
 
     seen = ~truth.removed
     b, a = truth.before_xy[seen], truth.after_xy[seen]
     if not len(b):
         return np.zeros(0)
-    pred = np.column_stack([_at(map_x, b), _at(map_y, b)])
+    pred = sample_map(map_x, map_y, b)
     err = np.linalg.norm(pred - a, axis=1)
     moved = (np.linalg.norm(a - b, axis=1) > MOVED_PX) & np.isfinite(err)
     return err[moved]
@@ -155,11 +145,11 @@ def main() -> None:
         pairs = [p for p in pairs if any(p.name == w or p.fleece == w for w in want)]
     if not pairs:
         raise SystemExit("no pairs")
-    if _git("cat-file", "-t", args.baseline) != "commit":
+    if git("cat-file", "-t", args.baseline) != "commit":
         raise SystemExit(f"--baseline {args.baseline} is not a commit")
-    rev = _git("rev-parse", "--short", args.baseline)
-    head = _git("rev-parse", "--short", "HEAD")
-    dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
+    rev = git("rev-parse", "--short", args.baseline)
+    head = git("rev-parse", "--short", "HEAD")
+    dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
     work = args.work or Path(tempfile.mkdtemp(prefix="woolview-baseline-by-pair-"))
     listed = _from_eval(args.eval, args.method) if args.eval else None
     held_out = args.held_out_train is not None
@@ -174,7 +164,7 @@ def main() -> None:
         fold = work / f"without-{fleece}" if held_out else work
         tree = fold / f"tree-{rev}"
         if not tree.is_dir():
-            _git("worktree", "add", "--detach", str(tree), args.baseline)
+            git("worktree", "add", "--detach", str(tree), args.baseline)
             made.append(tree)
         if held_out and not (fold / "trained").is_file():
             _train_without(tree, fold / "ds", root, fleece, fleeces, args.held_out_train)

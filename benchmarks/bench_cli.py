@@ -48,14 +48,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import ROOT, dataset_path, machine
+from _common import ROOT, dataset_path, git, machine
 
 DEFAULT_BASELINE = "2037ec6"
-
-
-def _git(*args: str) -> str:
-    return subprocess.run(["git", "-C", str(ROOT), *args], check=True, capture_output=True,
-                          text=True).stdout.strip()
 
 
 def _env(tree: Path) -> dict[str, str]:
@@ -149,19 +144,19 @@ def main() -> None:
     worktree = None
     try:
         if not args.no_baseline:
-            if _git("cat-file", "-t", args.baseline) != "commit":
+            if git("cat-file", "-t", args.baseline) != "commit":
                 raise SystemExit(f"--baseline {args.baseline} is not a commit")
-            rev = _git("rev-parse", "--short", args.baseline)
+            rev = git("rev-parse", "--short", args.baseline)
             worktree = tmp / f"baseline-{rev}"
-            _git("worktree", "add", "--detach", str(worktree), args.baseline)
+            git("worktree", "add", "--detach", str(worktree), args.baseline)
             trees = {"baseline": worktree, "now": ROOT}
-        head = _git("rev-parse", "--short", "HEAD")
-        dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
+        head = git("rev-parse", "--short", "HEAD")
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
         print(f"machine: {machine()}; pair {args.pair} ({before.name} -> {after.name}); "
               f"median of {args.runs} runs after 1 warm-up, per preset and tree")
         labels = {"now": f"now = working tree of {head}{' + uncommitted edits' if dirty else ''}"}
         if worktree is not None:
-            labels["baseline"] = f"baseline = {args.baseline} ({_git('log', '-1', '--format=%cs', args.baseline)})"
+            labels["baseline"] = f"baseline = {args.baseline} ({git('log', '-1', '--format=%cs', args.baseline)})"
         for name, tree in trees.items():
             print(f"  {labels[name]}: imports {_imported_from(tree, cwd, pythons[name])}")
         print()
