@@ -28,7 +28,8 @@ fleece (``--held-out-models``). With ``--work`` the registrations are kept there
 made again on the next run (delete the folder after a code change).
 
 Printed: per pair, the moved markers and their median error for each tree and truth, the
-change, and the pairs more than 2 px worse than the baseline.
+change, the pooled moved median, mean and p90, and the pairs more than 2 px worse than the
+baseline.
 """
 
 from __future__ import annotations
@@ -227,6 +228,9 @@ def main() -> None:
             [cells[0], cells[1], f"{_median(pooled['now']) - _median(pooled['baseline']):+.1f}"]
             + ([cells[2], f"{_median(pooled['eval']) - _median(pooled['baseline']):+.1f}"]
                if listed else [])) + " |")
+        print("\npooled moved median / mean / p90 px: " + ", ".join(
+            f"{c} {_median(v):.1f} / {np.mean(v):.1f} / {np.percentile(v, 90):.1f}"
+            for c, v in pooled.items() if len(v)))
         for c, items in worse.items():
             print(f"\n{c}: pairs more than {WORSE_PX:g} px worse than the baseline: "
                   f"{', '.join(items) if items else 'none'}")
