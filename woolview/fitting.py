@@ -243,9 +243,12 @@ class MappedWool:
 
 def correspondence_weights(correspondences: Matches, config: RegistrationConfig) -> np.ndarray:
     """Each row's weight times the configured weight of its origin."""
-    ow = config.deform.origin_weights
-    per_origin = np.array([ow[o] for o in correspondences.origin], np.float64)
-    return correspondences.weight * per_origin if len(correspondences) else np.zeros(0)
+    if not len(correspondences):
+        return np.zeros(0)
+    per_origin = np.empty(len(correspondences), np.float64)
+    for origin, w in config.deform.origin_weights.items():  # every row's origin is one of them
+        per_origin[correspondences.origin == origin] = w
+    return correspondences.weight * per_origin
 
 
 def support_weights(correspondences: Matches, config: RegistrationConfig) -> np.ndarray:
@@ -371,9 +374,10 @@ def fit_and_map(
         deformation = fit_deformation(correspondences, before_mask, config,
                                       warm_start=warm_start, iterations=iterations, tol=tol,
                                       progress=progress, cancel=cancel)
-        q = _usable(correspondences, config)[1]
-        held_p, held_q, _ = _usable(correspondences, config, support=True)
         dc = config.deform
+        if stretch:  # the rows the second fit, the spline and the stretch take
+            q = _usable(correspondences, config)[1]
+            held_p, held_q, _ = _usable(correspondences, config, support=True)
         zone = dc.tear_stretch_px
         if (stretch and zone > 0 and isinstance(deformation, ARAPDeformation)
                 and deformation.solver is not None):
